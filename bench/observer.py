@@ -1,0 +1,254 @@
+"""State and bit-friction observer from motor-side measurements (issue 6).
+
+On a rig or in a borehole only the top drive is measured: the motor speed omega_1 (encoder) and the motor
+current, i.e. the air-gap torque T_el = k_t * i. The observer estimates everything else the PI state
+controller and the adaptive algorithm need from those two signals and the torque command T_ref.
+
+Model: the linear plant of ``bench.linear_model`` with ``load_damping = 0``, extended by the bit friction
+torque as a fifth state that the model holds constant (a random walk for the filter design):
+
+    x = [omega_1, omega_2, delta_phi, T_el, T_fric]      (OBSERVER_STATES)
+
+    J_M omega_1' = T_el - T_12,        T_12 = c_12 delta_phi + d_12 (omega_1 - omega_2)
+    J_L omega_2' = T_12 - T_fric
+    delta_phi'   = omega_1 - omega_2
+    tau_pc T_el' = T_ref - T_el
+    T_fric'      = 0  (+ white noise of intensity friction_rate_std^2 in the filter design)
+
+Apart from the Stribeck law at the bit the plant is linear, so putting the whole friction torque into the
+disturbance state is exact: there is nothing left for a linearised load damping k_F to describe, and a
+k_F would tie the observer to one rock (the rock is what the adaptive algorithm is trying to find).
+
+Discretisation: zero-order hold at the controller period Ts (T_ref and T_fric held over a period),
+computed exactly with the matrix exponential; this also handles the "paper" plant's stiff relative mode
+(-2.3e4 1/s), which becomes a discrete eigenvalue of about 1e-17.
+
+Design: steady-state Kalman filter (``Observer.design``), or pole placement (``poles=``). The filter is
+run in "current estimator" form: at sample k it predicts with the command held over the period that just
+ended and corrects with the measurement taken at sample k, so the estimate handed to the controller at
+sample k already contains omega_1(t_k). See docs/observer.md for the choices and measured behaviour.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+
+from .errors import ScenarioError, SimulationError
+from .linear_model import PLANT_STATES, plant_matrices
+
+OBSERVER_STATES = PLANT_STATES + ("T_fric",)
+_OMEGA_1, _T_EL = OBSERVER_STATES.index("omega_1"), OBSERVER_STATES.index("T_el")
+
+# Default random-walk intensities of the model's unknown torques [Nm/sqrt(s)]. The friction one sets the
+# filter's speed: with 0.01 rad/s encoder noise it follows a 7.45 Nm layer step to within 1 Nm in about
+# 0.2 s on both plant sets (measured, docs/observer.md); the converter one allows for an imperfect
+# current loop / torque constant.
+DEFAULT_FRICTION_RATE_STD = 5.0
+DEFAULT_CONVERTER_TORQUE_STD = 1.0
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Observer output at one sample: speeds [rad/s], twist [rad], torques [Nm], bit acceleration [rad/s^2]."""
+
+    omega_1: float
+    omega_2: float
+    delta_phi: float
+    T_el: float
+    T_fric: float
+    T_12: float
+    alpha_2: float
+
+    def state_vector(self) -> np.ndarray:
+        """[omega_1, omega_2, delta_phi, T_el] in ``bench.linear_model.PLANT_STATES`` order."""
+        return np.array([getattr(self, name) for name in PLANT_STATES])
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def observer_model(plant):
+    """Continuous-time (A, b) of the 5-state observer model; b is the input vector of T_ref."""
+    A_s, b_s, e_s, _ = plant_matrices(plant, load_damping=0.0)
+    A = np.zeros((5, 5))
+    A[:4, :4] = A_s
+    A[:4, 4] = e_s  # T_fric acts like the bit disturbance torque T_dist
+    b = np.append(b_s, 0.0)
+    return A, b
+
+
+def discretise_zoh(A, b, Ts: float):
+    """(A_d, b_d) for an input held constant over Ts: exp([[A, b], [0, 0]] Ts)."""
+    n = len(A)
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A
+    M[:n, n] = b
+    Md = scipy.linalg.expm(M * Ts)
+    return Md[:n, :n], Md[:n, n]
+
+
+def measurement_matrix(with_current: bool) -> np.ndarray:
+    """Rows measuring omega_1 and, with the current, T_el."""
+    rows = [_OMEGA_1, _T_EL] if with_current else [_OMEGA_1]
+    C = np.zeros((len(rows), len(OBSERVER_STATES)))
+    C[np.arange(len(rows)), rows] = 1.0
+    return C
+
+
+def kalman_gain(A_d, C, Q, R):
+    """Steady-state filter gain L and the a-posteriori error covariance P_post.
+
+    P solves the filter Riccati equation P = A P A^T - A P C^T (C P C^T + R)^-1 C P A^T + Q (the a-priori
+    covariance); L = P C^T (C P C^T + R)^-1 and P_post = (I - L C) P.
+    """
+    try:
+        P = scipy.linalg.solve_discrete_are(A_d.T, C.T, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ScenarioError(f"observer: the Kalman design has no stabilising solution ({exc})") from None
+    L = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+    P_post = (np.eye(len(A_d)) - L @ C) @ P
+    return L, (P_post + P_post.T) / 2
+
+
+def placed_gain(A_d, C, poles, Ts: float):
+    """Filter gain L giving the estimation error e_k = (I - L C) A_d e_{k-1} the continuous-time
+    eigenvalues ``poles`` [1/s] (mapped by z = exp(s Ts)).
+
+    eig((I - L C) A_d) = eig(A_d - L (C A_d)): a pole placement on the pair (A_d^T, (C A_d)^T), which needs
+    no inverse of A_d (the paper plant's A_d is nearly singular).
+    """
+    z = np.exp(np.asarray(poles, dtype=complex) * Ts)
+    try:
+        result = scipy.signal.place_poles(A_d.T, (C @ A_d).T, z)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise ScenarioError(f"observer: poles {list(poles)} cannot be placed ({exc})") from None
+    return result.gain_matrix.T
+
+
+def _positive(value, what: str, allow_zero: bool = False) -> float:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ScenarioError(f"observer: {what} must be a finite number {bound}, got {value!r}")
+    return float(value)
+
+
+class Observer:
+    """Discrete observer of [omega_1, omega_2, delta_phi, T_el, T_fric]; build it with ``Observer.design``."""
+
+    def __init__(self, plant, Ts: float, A_d, b_d, gains: dict, posterior_covariance: dict | None = None):
+        self.plant = plant
+        self.Ts = Ts
+        self.A_d, self.b_d = A_d, b_d
+        self.gains = gains  # {False: L for omega_1 only, True: L for omega_1 and T_el} (True optional)
+        self.posterior_covariance = posterior_covariance or {}
+        self.reset()
+
+    @classmethod
+    def design(cls, plant, Ts: float | None = None, *, omega_noise_std: float | None = None,
+               current_noise_std: float | None = None,
+               friction_rate_std: float = DEFAULT_FRICTION_RATE_STD,
+               converter_torque_std: float = DEFAULT_CONVERTER_TORQUE_STD,
+               poles=None) -> "Observer":
+        """Design from the plant parameters at the controller period ``Ts`` [s] (default plant.tau_pc).
+
+        Kalman (default): ``omega_noise_std`` [rad/s] is the standard deviation of one omega_1 sample
+        (encoder noise and quantisation), ``current_noise_std`` [Nm] that of one T_el = k_t*i sample (None:
+        no current measurement; the omega_1-only gain is always designed). ``friction_rate_std`` and
+        ``converter_torque_std`` [Nm/sqrt(s)] are the random-walk intensities of T_fric and of the
+        converter torque error: larger friction_rate_std = faster but noisier friction estimate.
+
+        Pole placement: ``poles`` = five continuous-time error eigenvalues [1/s]; the noise arguments are
+        then not used.
+        """
+        Ts = _positive(plant.tau_pc if Ts is None else Ts, "Ts")
+        A_d, b_d = discretise_zoh(*observer_model(plant), Ts)
+        if poles is not None:
+            if len(poles) != len(OBSERVER_STATES):
+                raise ScenarioError(f"observer: need {len(OBSERVER_STATES)} poles, got {len(poles)}")
+            gains = {False: placed_gain(A_d, measurement_matrix(False), poles, Ts),
+                     True: placed_gain(A_d, measurement_matrix(True), poles, Ts)}
+            return cls(plant, Ts, A_d, b_d, gains)
+
+        if omega_noise_std is None:
+            raise ScenarioError("observer: omega_noise_std is required for the Kalman design (or give poles=)")
+        omega_var = _positive(omega_noise_std, "omega_noise_std") ** 2
+        # Random walks sampled at Ts: the increments per period have variance intensity^2 * Ts.
+        Q = np.zeros((5, 5))
+        Q[_T_EL, _T_EL] = _positive(converter_torque_std, "converter_torque_std", allow_zero=True) ** 2 * Ts
+        Q[4, 4] = _positive(friction_rate_std, "friction_rate_std") ** 2 * Ts
+        gains, covariance = {}, {}
+        gains[False], covariance[False] = kalman_gain(A_d, measurement_matrix(False), Q, np.array([[omega_var]]))
+        if current_noise_std is not None:
+            R = np.diag([omega_var, _positive(current_noise_std, "current_noise_std") ** 2])
+            gains[True], covariance[True] = kalman_gain(A_d, measurement_matrix(True), Q, R)
+        observer = cls(plant, Ts, A_d, b_d, gains, covariance)
+        observer._check_stable()
+        return observer
+
+    def _check_stable(self):
+        for with_current, L in self.gains.items():
+            C = measurement_matrix(with_current)
+            radius = max(abs(np.linalg.eigvals((np.eye(5) - L @ C) @ self.A_d)))
+            if not radius < 1.0:
+                raise ScenarioError(f"observer: error dynamics unstable (spectral radius {radius:.6g})")
+
+    def error_eigenvalues(self, with_current: bool = False) -> np.ndarray:
+        """Discrete eigenvalues of the estimation error e_k = (I - L C) A_d e_{k-1}."""
+        L = self.gains[with_current]
+        return np.linalg.eigvals((np.eye(5) - L @ measurement_matrix(with_current)) @ self.A_d)
+
+    def steady_state_std(self, with_current: bool = False) -> dict:
+        """Design standard deviation of each state's estimation error (Kalman design only)."""
+        P = self.posterior_covariance[with_current]
+        return dict(zip(OBSERVER_STATES, np.sqrt(np.clip(np.diag(P), 0.0, None))))
+
+    def reset(self, omega_1: float = 0.0, omega_2: float | None = None, delta_phi: float = 0.0,
+              T_el: float = 0.0, T_fric: float = 0.0):
+        """Set the prior for the first sample; omega_2 defaults to omega_1."""
+        omega_2 = omega_1 if omega_2 is None else omega_2
+        self._x = np.array([omega_1, omega_2, delta_phi, T_el, T_fric], dtype=float)
+        self._started = False
+
+    def update(self, omega_1_measured: float, T_ref_applied: float | None,
+               T_el_measured: float | None = None) -> Estimate:
+        """One controller period: predict, then correct with the samples taken now.
+
+        ``T_ref_applied`` [Nm] is the command held over the period that ends at this sample (what the
+        controller returned at the previous call); on the first call after ``reset`` the reset state is
+        the prior and it is not used (may be None).
+        """
+        if not math.isfinite(omega_1_measured):
+            raise SimulationError(f"observer: omega_1_measured is not finite ({omega_1_measured!r})")
+        with_current = T_el_measured is not None
+        if with_current and True not in self.gains:
+            raise ScenarioError("observer: T_el_measured given, but the observer was designed without "
+                                "current measurement (pass current_noise_std to Observer.design)")
+        if self._started:
+            if T_ref_applied is None or not math.isfinite(T_ref_applied):
+                raise SimulationError(f"observer: T_ref_applied must be a finite torque, got {T_ref_applied!r}")
+            self._x = self.A_d @ self._x + self.b_d * T_ref_applied
+        y = [omega_1_measured, T_el_measured] if with_current else [omega_1_measured]
+        if with_current and not math.isfinite(T_el_measured):
+            raise SimulationError(f"observer: T_el_measured is not finite ({T_el_measured!r})")
+        C = measurement_matrix(with_current)
+        self._x = self._x + self.gains[with_current] @ (np.asarray(y, dtype=float) - C @ self._x)
+        self._started = True
+        return self.estimate()
+
+    def estimate(self) -> Estimate:
+        """The current estimate, with shaft torque and bit acceleration from the model."""
+        omega_1, omega_2, delta_phi, T_el, T_fric = (float(v) for v in self._x)
+        T_12 = self.plant.c_12 * delta_phi + self.plant.d_12 * (omega_1 - omega_2)
+        return Estimate(omega_1=omega_1, omega_2=omega_2, delta_phi=delta_phi, T_el=T_el, T_fric=T_fric,
+                        T_12=T_12, alpha_2=(T_12 - T_fric) / self.plant.J_L)
+
+    @property
+    def x(self) -> np.ndarray:
+        """Copy of the state estimate in OBSERVER_STATES order."""
+        return self._x.copy()
