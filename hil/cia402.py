@@ -1,0 +1,229 @@
+"""CANopen CiA 402 master for one torque-controlled drive (the ``canopen`` package).
+
+Bring-up in ``enable()``: wait for the drive's heartbeat, NMT pre-operational, SDO configuration
+(producer heartbeat 0x1017, consumer heartbeat on this master 0x1016, max torque 0x6072 from the rig
+profile, mode 0x6060 = CST, read back 0x6061 and the rated values 0x6075/0x6076 against the profile),
+NMT operational, then the 402 state machine to OPERATION ENABLED driven cycle by cycle with SYNC.
+The PDO mapping is the one in the EDS (fixed; see hil/eds/drillbench-rig-drive.eds):
+RPDO1 controlword + target torque out, TPDO1 statusword + torque + velocity and TPDO2 current +
+mode display + position back, all synchronous (transmission type 1).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+import canopen
+from canopen.profiles.p402 import State402
+
+from .drive import Drive, Feedback
+from .errors import DriveError
+from .rig import RigProfile
+
+CST = 10
+MASTER_NODE_ID = 0x7F
+
+
+def state_of(statusword: int) -> str:
+    """The CiA 402 state name a statusword encodes."""
+    for state, (mask, bits) in State402.SW_MASK.items():
+        if statusword & mask == bits:
+            return state
+    return "UNKNOWN"
+
+
+class CiA402Drive(Drive):
+    def __init__(self, bus: can.BusABC, rig: RigProfile, bringup_timeout_s: float = 2.0):
+        self.rig = rig
+        self.bringup_timeout_s = bringup_timeout_s
+        self.network = canopen.Network(bus)
+        self.network.connect()
+        self.node = canopen.RemoteNode(rig.node_id, canopen.import_od(str(rig.eds), rig.node_id))
+        self.network.add_node(self.node)
+        self.node.tpdo.read(from_od=True)      # the mapping is fixed in the EDS (a LocalNode ignores re-mapping)
+        self.node.rpdo.read(from_od=True)
+        self._rpdo = self.node.rpdo[1]
+        self._new = threading.Condition()
+        self._tpdo1 = None
+        self._feedback = None
+        self._fresh = False
+        self._cycle = 0
+        self._emergency = None
+        self._max_torque_per_mille = int(1000 * rig.max_torque_Nm / rig.rated_torque_Nm)
+        self._controlword = State402.CW_DISABLE_VOLTAGE
+        self.node.tpdo[1].add_callback(self._on_tpdo1)
+        self.node.tpdo[2].add_callback(self._on_tpdo2)
+        self.node.emcy.add_callback(self._on_emcy)
+        self._heartbeat_task = None
+
+    # -- reception (notifier thread) ---------------------------------------------------------
+    def _on_tpdo1(self, pdo):
+        self._tpdo1 = (pdo[0x6041].raw, pdo[0x6077].raw, pdo[0x606C].raw)
+
+    def _on_tpdo2(self, pdo):
+        # TPDO2 follows TPDO1 of the same SYNC (one sender, in order): the sample is complete now
+        if self._tpdo1 is None:
+            return
+        statusword, torque_pm, velocity = self._tpdo1
+        rig = self.rig
+        fb = Feedback(
+            omega_1=velocity * rig.velocity_unit_rad_s,
+            torque=torque_pm / 1000.0 * rig.rated_torque_Nm,
+            current=pdo[0x6078].raw / 1000.0 * rig.rated_current_A,
+            statusword=statusword, state=state_of(statusword), timestamp=time.monotonic(),
+            phi_1=pdo[0x6064].raw * rig.position_unit_rad, cycle=self._cycle)
+        self._mode_display = pdo[0x6061].raw
+        with self._new:
+            self._feedback = fb
+            self._fresh = True
+            self._new.notify_all()
+
+    def _on_emcy(self, error):
+        if error.code:                      # code 0 is "error reset / no error"
+            self._emergency = f"emergency 0x{error.code:04X} ({error.get_desc() or 'drive error'})"
+
+    # -- Drive interface ---------------------------------------------------------------------
+    def sync(self) -> float:
+        self._cycle += 1
+        with self._new:
+            self._fresh = False
+        t = time.monotonic()
+        self.network.sync.transmit()
+        return t
+
+    def read_feedback(self, timeout_s: float) -> Feedback | None:
+        with self._new:
+            if not self._fresh:
+                self._new.wait(timeout_s)
+            if not self._fresh:
+                return None
+            self._fresh = False
+            return self._feedback
+
+    def _send(self, controlword: int, torque_Nm: float):
+        per_mille = round(1000.0 * torque_Nm / self.rig.rated_torque_Nm)
+        # last line of defence on the master side: whatever the caller did, never above the profile
+        per_mille = max(-self._max_torque_per_mille, min(self._max_torque_per_mille, per_mille))
+        self._controlword = controlword
+        self._rpdo[0x6040].raw = controlword
+        self._rpdo[0x6071].raw = per_mille
+        self._rpdo.transmit()
+
+    def set_torque(self, torque_Nm: float) -> None:
+        self._send(State402.CW_OPERATION_ENABLED, torque_Nm)
+
+    @property
+    def max_torque_Nm(self) -> float:
+        return self._max_torque_per_mille / 1000.0 * self.rig.rated_torque_Nm
+
+    @property
+    def state(self) -> str:
+        return self._feedback.state if self._feedback is not None else "UNKNOWN"
+
+    @property
+    def fault(self) -> str | None:
+        if self._feedback is not None and self._feedback.state in ("FAULT", "FAULT REACTION ACTIVE"):
+            return f"drive in {self._feedback.state}" + (f", {self._emergency}" if self._emergency else "")
+        if self._emergency:
+            return self._emergency
+        seen = self.node.nmt.timestamp
+        if self._heartbeat_task is not None and seen is not None:
+            # nmt.timestamp is the receive time stamp of the bus (time.time() based)
+            age = time.time() - seen
+            if age > self.rig.heartbeat_timeout_ms / 1000.0:
+                return f"drive heartbeat lost ({age * 1000:.0f} ms since the last one)"
+        return None
+
+    def _cycle_until(self, wanted, controlword_for, timeout_s: float) -> Feedback:
+        """SYNC every period until ``wanted(feedback)``; ``controlword_for(state)`` is sent in between."""
+        deadline = time.monotonic() + timeout_s
+        fb = None
+        while time.monotonic() < deadline:
+            start = time.monotonic()
+            self.sync()
+            fb = self.read_feedback(self.rig.period_s * 5) or fb
+            if fb is not None and wanted(fb):
+                return fb
+            self._send(controlword_for(fb.state if fb else "UNKNOWN"), 0.0)
+            time.sleep(max(0.0, self.rig.period_s - (time.monotonic() - start)))
+        state = fb.state if fb else "no feedback"
+        raise DriveError(f"node {self.rig.node_id}: timeout after {timeout_s:g} s (last state: {state})")
+
+    def enable(self) -> None:
+        rig, node = self.rig, self.node
+        try:
+            node.nmt.wait_for_heartbeat(timeout=max(1.0, 3 * rig.heartbeat_ms / 1000.0))
+        except canopen.nmt.NmtError:
+            raise DriveError(f"no heartbeat from CANopen node {rig.node_id}: is the drive powered and on this bus?") \
+                from None
+        node.nmt.state = "PRE-OPERATIONAL"
+        try:
+            node.sdo[0x1017].raw = rig.heartbeat_ms
+            node.sdo[0x1016][1].raw = (MASTER_NODE_ID << 16) | int(2.5 * rig.master_heartbeat_ms)
+            rated_torque = node.sdo[0x6076].raw / 1000.0
+            rated_current = node.sdo[0x6075].raw / 1000.0
+            if abs(rated_torque - rig.rated_torque_Nm) > 1e-3 or abs(rated_current - rig.rated_current_A) > 1e-3:
+                raise DriveError(
+                    f"node {rig.node_id} reports rated torque {rated_torque:g} Nm / current {rated_current:g} A,"
+                    f" rig profile {rig.name} says {rig.rated_torque_Nm:g} Nm / {rig.rated_current_A:g} A")
+            if not node.sdo[0x6502].raw & 0x200:
+                raise DriveError(f"node {rig.node_id} does not support cyclic synchronous torque mode")
+            node.sdo[0x6072].raw = self._max_torque_per_mille
+            node.sdo[0x6060].raw = CST
+            mode = node.sdo[0x6061].raw
+        except canopen.SdoError as exc:
+            raise DriveError(f"node {rig.node_id}: SDO configuration failed: {exc}") from None
+        if mode != CST:
+            raise DriveError(f"node {rig.node_id} did not switch to CST mode (mode display reads {mode})")
+        self._heartbeat_task = self.network.send_periodic(0x700 + MASTER_NODE_ID, [0x05],
+                                                          rig.master_heartbeat_ms / 1000.0)
+        node.nmt.state = "OPERATIONAL"
+
+        def next_controlword(state):
+            if state == "FAULT":
+                # fault reset needs a rising edge of bit 7
+                return 0x0080 if not self._controlword & 0x80 else State402.CW_DISABLE_VOLTAGE
+            target = State402.next_state_indirect(state) if state not in (
+                "SWITCH ON DISABLED", "READY TO SWITCH ON", "SWITCHED ON") else \
+                {"SWITCH ON DISABLED": "READY TO SWITCH ON", "READY TO SWITCH ON": "SWITCHED ON",
+                 "SWITCHED ON": "OPERATION ENABLED"}[state]
+            return State402.TRANSITIONTABLE.get((state, target), State402.CW_DISABLE_VOLTAGE)
+
+        fb = self._cycle_until(lambda f: f.state == "OPERATION ENABLED", next_controlword, self.bringup_timeout_s)
+        if self._mode_display != CST:
+            raise DriveError(f"node {rig.node_id} is enabled but its mode display reads {self._mode_display}, not CST")
+        self._emergency = None
+        return fb
+
+    def quick_stop(self) -> None:
+        # send QUICK STOP with zero torque and give the drive a few SYNCs to latch it; never raise:
+        # this runs on the way out of errors, possibly with the bus gone
+        try:
+            for _ in range(3):
+                self._send(State402.CW_QUICK_STOP, 0.0)
+                self.sync()
+                fb = self.read_feedback(self.rig.period_s * 3)
+                if fb is not None and fb.state in ("QUICK STOP ACTIVE", "SWITCH ON DISABLED", "FAULT"):
+                    return
+        except (can.CanError, OSError):
+            pass
+
+    def disable(self) -> None:
+        try:
+            for _ in range(3):
+                self._send(State402.CW_DISABLE_VOLTAGE, 0.0)
+                self.sync()
+                fb = self.read_feedback(self.rig.period_s * 3)
+                if fb is not None and fb.state in ("SWITCH ON DISABLED", "FAULT"):
+                    break
+            self.node.nmt.state = "PRE-OPERATIONAL"
+        except (can.CanError, OSError):
+            pass
+
+    def close(self) -> None:
+        if self._heartbeat_task is not None:
+            self._heartbeat_task.stop()
+            self._heartbeat_task = None
+        self.network.disconnect()

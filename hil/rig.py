@@ -1,0 +1,100 @@
+"""Rig profiles (``data/rigs/*.toml``): the plant, motor and safety limits of one test rig."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from bench.errors import DatabaseError
+from bench.paths import data_dir
+from bench.plant import PlantParameters, load_plant
+
+EDS_DIR = Path(__file__).resolve().parent / "eds"
+
+
+@dataclass(frozen=True)
+class RigProfile:
+    """Everything the HIL layers need to know about one rig; torques in Nm, currents in A."""
+
+    name: str
+    plant: PlantParameters
+    rated_torque_Nm: float
+    rated_current_A: float
+    current_limit_A: float
+    max_torque_Nm: float
+    max_torque_rate_Nm_per_s: float
+    max_speed_rad_s: float
+    protocol: str
+    node_id: int
+    eds: Path
+    velocity_unit_rad_s: float
+    position_unit_rad: float
+    heartbeat_ms: int
+    heartbeat_timeout_ms: int
+    master_heartbeat_ms: int
+    period_s: float
+    watchdog_cycles: int
+    path: Path | None = None
+
+    @property
+    def torque_constant_Nm_per_A(self) -> float:
+        """k_t = rated torque / rated current."""
+        return self.rated_torque_Nm / self.rated_current_A
+
+
+def _positive(doc: dict, table: str, key: str, source: str, integer: bool = False) -> float:
+    value = doc.get(table, {}).get(key)
+    ok_type = int if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, ok_type) or not math.isfinite(value) or value <= 0:
+        kind = "a positive integer" if integer else "a positive number"
+        raise DatabaseError(f"rig profile {source}: field '{table}.{key}' must be {kind} (got {value!r})")
+    return value
+
+
+def parse_rig(doc: dict, name: str, source: str) -> RigProfile:
+    plant_doc = doc.get("plant", {})
+    base = plant_doc.get("base")
+    if not isinstance(base, str):
+        raise DatabaseError(f"rig profile {source}: field 'plant.base' must name a plant in plants.toml")
+    scale = _positive(doc, "plant", "scale_down", source)
+    plant = load_plant(base).scaled_down(scale, name=f"{base}/{scale:g} ({name})")
+    p = {k: _positive(doc, t, k, source) for t, k in (
+        ("motor", "rated_torque_Nm"), ("motor", "rated_current_A"), ("motor", "current_limit_A"),
+        ("limits", "max_torque_Nm"), ("limits", "max_torque_rate_Nm_per_s"), ("limits", "max_speed_rad_s"),
+        ("drive", "velocity_unit_rad_s"), ("drive", "position_unit_rad"), ("loop", "period_s"))}
+    ints = {k: _positive(doc, t, k, source, integer=True) for t, k in (
+        ("drive", "node_id"), ("drive", "heartbeat_ms"), ("drive", "heartbeat_timeout_ms"),
+        ("drive", "master_heartbeat_ms"), ("loop", "watchdog_cycles"))}
+    if not 1 <= ints["node_id"] <= 127:
+        raise DatabaseError(f"rig profile {source}: field 'drive.node_id' must be 1..127 (got {ints['node_id']})")
+    k_t = p["rated_torque_Nm"] / p["rated_current_A"]
+    if p["max_torque_Nm"] > k_t * p["current_limit_A"] * (1 + 1e-9):
+        raise DatabaseError(
+            f"rig profile {source}: 'limits.max_torque_Nm' ({p['max_torque_Nm']}) exceeds what the current limit"
+            f" allows (k_t * current_limit_A = {k_t * p['current_limit_A']:.4g} Nm)")
+    protocol = doc.get("drive", {}).get("protocol")
+    if protocol not in ("cia402",):
+        raise DatabaseError(f"rig profile {source}: field 'drive.protocol' must be 'cia402' (got {protocol!r})")
+    eds = Path(doc["drive"].get("eds", "drillbench-rig-drive.eds"))
+    eds = eds if eds.is_absolute() else EDS_DIR / eds
+    if not eds.is_file():
+        raise DatabaseError(f"rig profile {source}: EDS file {eds} does not exist")
+    return RigProfile(name=name, plant=plant, protocol=protocol, eds=eds, **p, **ints)
+
+
+def load_rig(name_or_path: str | Path = "paper-rig") -> RigProfile:
+    """Load ``data/rigs/NAME.toml`` (or a path); a missing or bad profile is a ``DatabaseError``."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        path = data_dir() / "rigs" / f"{name_or_path}.toml"
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        known = ", ".join(sorted(p.stem for p in (data_dir() / "rigs").glob("*.toml"))) or "none"
+        raise DatabaseError(f"rig profile {path} does not exist (known: {known})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise DatabaseError(f"rig profile {path} is not valid TOML: {exc}") from None
+    return replace(parse_rig(doc, path.stem, str(path)), path=path)
