@@ -1,0 +1,469 @@
+"""PI state-feedback design: closed-form setting formulas, the eigenvalue rule, robustness.
+
+State order (``bench.linear_model.STATE_ORDER``) and control law, as in the paper's eq. (1)-(2):
+
+    x = [omega_1, omega_2, delta_phi, T_el, x_PI],   T_ref = -r^T x,   x_PI' = omega_ref - omega_1
+
+r_1 multiplies the motor speed, r_2 the bit speed, r_3 the twist angle, r_4 the air-gap torque (output of
+the converter lag) and r_5 the integral of the speed error (r_5 < 0: positive integral gain).
+
+The bit friction enters linearised as a load damping k_F = -negative_damping [Nm s/rad]. For this
+single-input system the closed-loop characteristic polynomial det(sI - A + b r^T) is affine in r, so
+r follows from the desired polynomial s^5 + a_4 s^4 + ... + a_0 by the plain formulas of
+``gains_from_coefficients`` (derived with sympy in ``tools/derive_setting_formulas.py``).
+
+The eigenvalue rule (``eigenvalue_rule``) is the project's own; see docs/controller-design.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import expm
+
+from .errors import DrillbenchError
+from .linear_model import STATE_ORDER, augmented_matrices, closed_loop_matrix
+from .plant import load_plant
+from .rocks import load_database
+
+# The standard vector must hold whatever rock the tracker failed to identify. A vector designed for a
+# negative damping d stays stable for every actual value from 0 up to somewhat above d (measured:
+# lightly-damped plant 0..28.2, paper plant 0..42.9 for d = 25), never below it: overestimating is
+# safe, underestimating is not. So the default lies above the largest rock of Table I at scale 500
+# (marble, 21.57 Nm s/rad) with ~15 % headroom; the price is a slower decay on weak rocks
+# (see docs/controller-design.md for the numbers).
+DEFAULT_FALLBACK_NEGATIVE_DAMPING = 25.0
+
+# A sampled controller cannot act on a mode faster than its Nyquist limit pi/Ts.
+_NYQUIST = math.pi
+
+
+class DesignError(DrillbenchError, ValueError):
+    """Eigenvalues or plant parameters for which no feedback vector exists."""
+
+
+# ---------------------------------------------------------------- setting formulas
+
+
+def characteristic_coefficients(eigenvalues) -> np.ndarray:
+    """[a_0, a_1, a_2, a_3, a_4] of the monic prod(s - alpha_i) for five eigenvalues.
+
+    Complex eigenvalues must come in conjugate pairs (the gains are real).
+    """
+    alpha = np.asarray(eigenvalues, dtype=complex).ravel()
+    if alpha.size != 5:
+        raise DesignError(f"the PI state controller has 5 closed-loop eigenvalues, got {alpha.size}")
+    if not np.all(np.isfinite(alpha)):
+        raise DesignError(f"eigenvalues must be finite, got {alpha.tolist()}")
+    scale = max(1.0, float(np.max(np.abs(alpha))))
+    unmatched = [a for a in alpha if np.min(np.abs(alpha - np.conj(a))) > 1e-9 * scale]
+    if unmatched:
+        raise DesignError(f"complex eigenvalues must come in conjugate pairs; no partner for {unmatched}")
+    coeffs = np.poly(alpha)  # [1, a_4, ..., a_0]
+    return coeffs.real[:0:-1].copy()
+
+
+def gains_from_coefficients(J_M, J_L, c_12, d_12, tau_pc, k_F, a):
+    """r_1..r_5 placing the closed-loop polynomial s^5 + a[4] s^4 + ... + a[0].
+
+    Plain arithmetic only, so the same formulas run on floats and on sympy symbols (the tests check
+    them symbolically). Rows of the coefficient comparison, multiplied by g = J_L J_M tau_pc:
+      s^4:  r_4 = tau_pc a_4 - 1 - tau_pc (d_12 (J_L + J_M) + J_M k_F) / (J_L J_M)
+      s^3:  fixes r_1 once r_4 is known
+      s^0:  -c_12 r_5 = g a_0   (the only row with a_0: r_5 does not depend on k_F)
+      s^2, s^1: a 2x2 system in (r_2, r_3) with determinant c_12 J_L - d_12 k_F.
+    (1 + r_4) appears throughout because the converter's own unit feedback and r_4 act together.
+    """
+    a_0, a_1, a_2, a_3, a_4 = a
+    g = J_L * J_M * tau_pc
+    r_5 = -g * a_0 / c_12
+    r_4 = tau_pc * a_4 - 1 - tau_pc * (d_12 * (J_L + J_M) + J_M * k_F) / (J_L * J_M)
+    rho = 1 + r_4
+    r_1 = J_M * tau_pc * a_3 - (c_12 * tau_pc * (J_L + J_M) + (d_12 * (J_L + J_M) + J_M * k_F) * rho
+                                + d_12 * k_F * tau_pc) / J_L
+    q_1 = g * a_1 - c_12 * (r_1 + k_F * rho) + (d_12 + k_F) * r_5
+    q_2 = (g * a_2 - (c_12 * (J_L + J_M) + d_12 * k_F) * rho - c_12 * k_F * tau_pc
+           - (d_12 + k_F) * r_1 + J_L * r_5)
+    det = c_12 * J_L - d_12 * k_F
+    r_2 = (J_L * q_1 - k_F * q_2) / det
+    r_3 = (c_12 * q_2 - d_12 * q_1) / det
+    return [r_1, r_2, r_3, r_4, r_5]
+
+
+def feedback_vector(plant, negative_damping: float, eigenvalues) -> np.ndarray:
+    """Closed-form feedback vector r (shape (5,)) giving the closed loop ``eigenvalues``.
+
+    ``negative_damping`` [Nm s/rad] is the rock's net negative damping; the plant sees k_F = -negative_damping.
+    """
+    k_F = -float(negative_damping)
+    if plant.c_12 <= 0:
+        raise DesignError(f"plant {plant.name!r}: c_12 = 0 leaves the integrator gain r_5 undefined")
+    det = plant.c_12 * plant.J_L - plant.d_12 * k_F
+    if abs(det) <= 1e-12 * plant.c_12 * plant.J_L:
+        raise DesignError(
+            f"plant {plant.name!r} with load damping k_F = {k_F:g} Nm s/rad is not controllable"
+            " (c_12 J_L = d_12 k_F: a zero cancels a pole)")
+    a = characteristic_coefficients(eigenvalues)
+    return np.array(gains_from_coefficients(plant.J_M, plant.J_L, plant.c_12, plant.d_12, plant.tau_pc,
+                                            k_F, a), dtype=float)
+
+
+# ---------------------------------------------------------------- eigenvalue rule
+
+
+def damping_optimum_eigenvalues(n: int, T_R: float, f_R: float) -> np.ndarray:
+    """Roots of the n-th order damping-optimum polynomial with double ratios f_R and 1/T_R = -sum(roots).
+
+    P(s) = 1 + T_e s + a_2 s^2 + ... + a_n s^n with a_{k-1} a_{k+1} / a_k^2 = f_R for every k
+    (Kessler's double ratios; f_R = 0.5 gives each second-order factor the damping 1/sqrt(2)).
+    T_R fixes the fast end, a_n / a_{n-1} = T_R, so T_e = T_R / f_R^(n-1): the closed loop's total decay
+    rate -trace(A - b r^T) over these modes is 1/T_R, i.e. T_R acts as the closed torque loop's
+    time constant tau_pc / (1 + r_4) (for the rigid shaft).
+    """
+    if n < 1:
+        raise DesignError(f"need at least one eigenvalue to place, got n = {n}")
+    if not (T_R > 0 and math.isfinite(T_R)):
+        raise DesignError(f"T_R must be a positive time [s], got {T_R!r}")
+    if not (0 < f_R < 1 and math.isfinite(f_R)):
+        raise DesignError(f"f_R must lie in (0, 1) (0.5 = damping optimum), got {f_R!r}")
+    T_e = T_R / f_R ** (n - 1)
+    a = [1.0, T_e]
+    for _ in range(2, n + 1):
+        a.append(f_R * a[-1] ** 2 / a[-2])
+    roots = np.roots(a[::-1]) if n > 1 else np.array([-1.0 / T_e])
+    return np.sort_complex(roots.astype(complex))
+
+
+def kept_modes(plant, negative_damping: float, Ts: float | None = None) -> np.ndarray:
+    """Open-loop modes the rule leaves in place: empty, or the shaft's relative and creep modes.
+
+    When the shaft damping makes the relative mode (rate about d_12 (1/J_M + 1/J_L)) faster than the
+    controller's Nyquist limit pi/Ts, the two masses move as one: the relative mode and the slow creep of
+    the twist through spring and damper (about -c_12/d_12) are practically uncontrollable (moving them
+    costs gains of order 1e9). They are kept at their open-loop values for the given negative damping.
+    """
+    Ts = plant.tau_pc if Ts is None else Ts
+    if plant.d_12 * (1.0 / plant.J_M + 1.0 / plant.J_L) * Ts <= _NYQUIST:
+        return np.array([], dtype=complex)
+    J_M, J_L, c, d, k_F = plant.J_M, plant.J_L, plant.c_12, plant.d_12, -float(negative_damping)
+    # det(sI - A_mech) * J_M J_L: the rigid-body root is near -k_F/(J_M + J_L), the other two are kept.
+    mech = np.roots([J_M * J_L, d * (J_M + J_L) + J_M * k_F, c * (J_M + J_L) + d * k_F, c * k_F])
+    rigid = np.argmin(np.abs(mech + k_F / (J_M + J_L)))
+    return np.sort_complex(np.delete(mech, rigid).astype(complex))
+
+
+def eigenvalue_rule(plant, negative_damping: float, T_R: float = 0.02, f_R: float = 0.5,
+                    Ts: float | None = None, reference_negative_damping: float | None = None) -> np.ndarray:
+    """The project's closed-loop eigenvalues (complex, shape (5,)) for a rock's negative damping.
+
+    Modes a sampled controller cannot move are kept where this rock puts them (``kept_modes``); the
+    others are placed at the damping optimum with double ratio f_R and total decay rate 1/T_R
+    (``damping_optimum_eigenvalues``). With ``reference_negative_damping`` the placed modes are scaled by
+    the tiny factor that makes the product of all five eigenvalues, hence r_5, equal to the reference's:
+    the kept relative mode shifts by a few 1/s out of 2.3e4 between rocks (factor - 1 < 2e-4 for
+    Table I), and forcing that mode to one common value would cost r_1 ~ -r_2 ~ 2e3 instead of ~20.
+    """
+    kept = kept_modes(plant, negative_damping, Ts)
+    placed = damping_optimum_eigenvalues(5 - kept.size, T_R, f_R)
+    if reference_negative_damping is not None and kept.size:
+        ratio = np.prod(kept_modes(plant, reference_negative_damping, Ts)) / np.prod(kept)
+        placed = placed * float(ratio.real) ** (1.0 / placed.size)
+    return np.concatenate([kept, placed])
+
+
+# ---------------------------------------------------------------- per-rock designs
+
+
+@dataclass
+class Design:
+    """One feedback vector: for which negative damping [Nm s/rad], with which eigenvalues [1/s]."""
+
+    name: str
+    negative_damping: float
+    eigenvalues: np.ndarray
+    r: np.ndarray
+
+
+def design_vectors(db, plant, T_R: float = 0.02, f_R: float = 0.5, fallback_negative_damping=None,
+                   eigenvalues=None, Ts: float | None = None) -> dict:
+    """A ``Design`` per rock (negative damping at ``db.simulation_scale``) plus "fallback".
+
+    Every vector places the rule's eigenvalues (the placed modes are common, the kept ones are the rock's
+    own) with the eigenvalue product of the fallback, or ``eigenvalues`` given directly for all. r_5
+    depends on that product only, so it is equal for every rock, as in the paper's Table III.
+    """
+    fallback = DEFAULT_FALLBACK_NEGATIVE_DAMPING if fallback_negative_damping is None \
+        else float(fallback_negative_damping)
+    def design(name, d_neg):
+        if eigenvalues is None:
+            alpha = eigenvalue_rule(plant, d_neg, T_R, f_R, Ts, reference_negative_damping=fallback)
+        else:
+            alpha = np.asarray(eigenvalues, dtype=complex).ravel()
+        return Design(name, float(d_neg), alpha, feedback_vector(plant, d_neg, alpha))
+
+    if "fallback" in db.names():
+        raise DesignError("a rock may not be called 'fallback' (the name of the standard vector)")
+    designs = {rock.name: design(rock.name, rock.scaled(db.simulation_scale).negative_damping()) for rock in db}
+    designs["fallback"] = design("fallback", fallback)
+    return designs
+
+
+def paper_vectors(db) -> dict:
+    """The paper's Table III vectors kept in the database, by rock name (rocks without one omitted)."""
+    return {rock.name: np.array(rock.paper_vector, dtype=float) for rock in db if rock.paper_vector is not None}
+
+
+# ---------------------------------------------------------------- stability
+
+
+def discrete_closed_loop(plant, r, negative_damping: float, Ts: float) -> np.ndarray:
+    """Phi - Gamma r^T of the ZOH-sampled loop: T_ref = -r^T x[k] held over [k Ts, (k+1) Ts).
+
+    The whole augmented system (plant and integrator) is sampled exactly; the command acts at the
+    sampling instant, no computation delay.
+    """
+    A, b = augmented_matrices(plant, -float(negative_damping))
+    M = np.zeros((6, 6))
+    M[:5, :5] = A
+    M[:5, 5] = b
+    E = expm(M * Ts)
+    return E[:5, :5] - np.outer(E[:5, 5], np.asarray(r, dtype=float))
+
+
+def discrete_spectral_radius(plant, r, negative_damping: float, Ts: float) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(discrete_closed_loop(plant, r, negative_damping, Ts)))))
+
+
+def _drop_nearest(values: np.ndarray, targets) -> np.ndarray:
+    values = list(values)
+    for t in targets:
+        if values:
+            values.pop(int(np.argmin(np.abs(np.asarray(values) - t))))
+    return np.asarray(values)
+
+
+def stability_margin(plant, r, negative_damping: float, Ts: float | None = None, exclude=()) -> float:
+    """Stability margin [1/s], negative = stable.
+
+    Without ``Ts``: the largest real part of the continuous closed-loop eigenvalues. With ``Ts``: the
+    same for the ZOH-sampled loop, ln(spectral radius) / Ts, so both read on one axis. ``exclude``
+    (continuous eigenvalues, e.g. ``kept_modes``) drops the nearest closed-loop eigenvalue of each, so
+    the margin of the modes the controller actually moves can be seen behind a very slow kept mode.
+    """
+    if Ts is None:
+        lam = np.linalg.eigvals(closed_loop_matrix(plant, r, -float(negative_damping)))
+        return float(np.max(_drop_nearest(lam, exclude).real))
+    z = np.linalg.eigvals(discrete_closed_loop(plant, r, negative_damping, Ts))
+    rho = float(np.max(np.abs(_drop_nearest(z, np.exp(np.asarray(exclude, dtype=complex) * Ts)))))
+    return math.log(rho) / Ts if rho > 0 else -math.inf
+
+
+def robustness_sweep(plant, vectors: dict, actual_negative_damping, Ts: float | None,
+                     placed_only: bool = False) -> dict:
+    """{name: margins over ``actual_negative_damping``} for each vector (continuous, or sampled with Ts).
+
+    ``placed_only`` leaves out the kept (practically uncontrollable) open-loop modes of the actual plant.
+    """
+    def margin(r, d):
+        exclude = kept_modes(plant, d, Ts) if placed_only else ()
+        return stability_margin(plant, r, d, Ts, exclude)
+    return {name: np.array([margin(r, d) for d in actual_negative_damping]) for name, r in vectors.items()}
+
+
+def stable_range(sweep_values, margins) -> tuple | None:
+    """(lowest, highest) actual negative damping of the sweep with margin < 0, None if never stable."""
+    ok = np.asarray(margins) < 0
+    if not ok.any():
+        return None
+    values = np.asarray(sweep_values)[ok]
+    return float(values.min()), float(values.max())
+
+
+# ---------------------------------------------------------------- CLI
+
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plant", default="paper", help="plant parameter set of data/plants.toml (default: paper)")
+    p.add_argument("--rocks", default=None, help="rock database (default: data/rocks.toml)")
+    p.add_argument("--T-R", dest="T_R", type=float, default=0.02,
+                   help="eigenvalue rule: total decay rate 1/T_R of the placed modes [s] (default 0.02)")
+    p.add_argument("--f-R", dest="f_R", type=float, default=0.5,
+                   help="eigenvalue rule: damping-optimum double ratio (default 0.5)")
+    p.add_argument("--eigenvalues", nargs=5, default=None, metavar="ALPHA",
+                   help="five closed-loop eigenvalues given directly, e.g. -25 -12.5+21.65j -12.5-21.65j ...")
+    p.add_argument("--fallback-negative-damping", type=float, default=None,
+                   help=f"negative damping of the standard vector [Nm s/rad] "
+                        f"(default {DEFAULT_FALLBACK_NEGATIVE_DAMPING})")
+    p.add_argument("--Ts", type=float, default=None,
+                   help="controller sampling period [s] for the sampled checks (default: the plant's tau_pc)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    p.add_argument("--robustness-plot", metavar="PNG", default=None,
+                   help="write the stability margin over the actual negative damping to this PNG")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --robustness-plot file")
+
+
+def _parse_eigenvalues(texts):
+    try:
+        return np.array([complex(t.replace(" ", "").replace("i", "j")) for t in texts])
+    except ValueError as exc:
+        raise DesignError(f"--eigenvalues: cannot read {texts!r} as complex numbers ({exc})") from None
+
+
+def _pair(z) -> list:
+    return [float(np.real(z)), float(np.imag(z))]
+
+
+def _sweep_grid(db) -> np.ndarray:
+    top = max(rock.scaled(db.simulation_scale).negative_damping() for rock in db)
+    return np.linspace(0.0, 2.0 * max(top, 1.0), 161)
+
+
+def _report(args) -> dict:
+    plant = load_plant(args.plant)
+    db = load_database(args.rocks)
+    Ts = plant.tau_pc if args.Ts is None else args.Ts
+    alpha = _parse_eigenvalues(args.eigenvalues) if args.eigenvalues else None
+    designs = design_vectors(db, plant, args.T_R, args.f_R, args.fallback_negative_damping, alpha, Ts)
+    paper = paper_vectors(db)
+    grid = _sweep_grid(db)
+    vectors = {name: d.r for name, d in designs.items()}
+    vectors.update({f"paper {name}": r for name, r in paper.items()})
+    sampled = robustness_sweep(plant, vectors, grid, Ts)
+    placed = robustness_sweep(plant, vectors, grid, Ts, placed_only=True)
+    rocks = {rock.name: rock.scaled(db.simulation_scale).negative_damping() for rock in db}
+    common = designs["fallback"].eigenvalues
+
+    def margins(r, d):
+        return {"margin_continuous": stability_margin(plant, r, d),
+                "margin_sampled": stability_margin(plant, r, d, Ts),
+                "margin_sampled_placed": stability_margin(plant, r, d, Ts, kept_modes(plant, d, Ts))}
+
+    return {
+        "plant": plant.name, "T_R": args.T_R, "f_R": args.f_R, "Ts": Ts,
+        "state_order": list(STATE_ORDER),
+        "eigenvalues": [_pair(z) for z in common],
+        "kept_modes": [_pair(z) for z in (kept_modes(plant, designs["fallback"].negative_damping, Ts)
+                                          if alpha is None else [])],
+        "rocks": {name: {"negative_damping": d.negative_damping, "r": d.r.tolist(),
+                         "eigenvalues": [_pair(z) for z in d.eigenvalues], **margins(d.r, d.negative_damping)}
+                  for name, d in designs.items()},
+        "paper": {name: {"negative_damping": rocks.get(name), "r": r.tolist(),
+                         **(margins(r, rocks[name]) if name in rocks else {})}
+                  for name, r in paper.items()},
+        "robustness": {
+            "actual_negative_damping": grid.tolist(),
+            "margin_sampled": {k: v.tolist() for k, v in sampled.items()},
+            "margin_sampled_placed": {k: v.tolist() for k, v in placed.items()},
+            "stable_range_sampled": {k: stable_range(grid, v) for k, v in sampled.items()},
+            "margin_sampled_placed_at_rocks": {
+                k: {rock: stability_margin(plant, vectors[k], d, Ts, kept_modes(plant, d, Ts))
+                    for rock, d in rocks.items()} for k in vectors},
+        },
+    }
+
+
+def _fmt(x) -> str:
+    return f"{x:11.4g}"
+
+
+def _print_tables(rep: dict, out=sys.stdout) -> None:
+    w = out.write
+    w(f"plant {rep['plant']!r}, T_R = {rep['T_R']:g} s, f_R = {rep['f_R']:g}, sampled checks at Ts = {rep['Ts']:g} s\n")
+    w("state order: " + ", ".join(f"r_{i + 1}*{s}" for i, s in enumerate(rep["state_order"])) +
+      "   (T_ref = -r^T x)\n")
+    w("closed-loop eigenvalues [1/s] (fallback; placed modes common to all rocks): " +
+      ", ".join(f"{complex(*e):.5g}" for e in rep["eigenvalues"]) + "\n")
+    if rep["kept_modes"]:
+        w("kept at each rock's open-loop values (too fast / practically uncontrollable), fallback's: " +
+          ", ".join(f"{complex(*e).real:.5g}" for e in rep["kept_modes"]) + "\n")
+    w("\n")
+    names = list(rep["rocks"])
+    paper = list(rep["paper"])
+    header = f"{'':>24}" + "".join(f"{n:>12}" for n in names)
+    if paper:
+        header += "  |" + "".join(f"{'paper ' + n:>17}" for n in paper)
+    w(header + "\n")
+    rows = [("negative damping", lambda d: d["negative_damping"])]
+    rows += [(f"r_{i + 1}" + (" (-r_5 in paper)" if i == 4 else ""), (lambda i: lambda d: d["r"][i])(i))
+             for i in range(5)]
+    rows += [("margin cont. [1/s]", lambda d: d.get("margin_continuous")),
+             ("margin sampled [1/s]", lambda d: d.get("margin_sampled")),
+             ("placed, sampled [1/s]", lambda d: d.get("margin_sampled_placed"))]
+    for label, get in rows:
+        line = f"{label:>24}" + "".join(" " + _fmt(get(rep["rocks"][n])) for n in names)
+        if paper:
+            line += "  |" + "".join(
+                f"{'':>6}" + (_fmt(get(rep["paper"][n])) if get(rep["paper"][n]) is not None else f"{'-':>11}")
+                for n in paper)
+        w(line + "\n")
+    w("\n(paper columns: the paper's Table III vectors applied to this plant; they do not come from Table II,"
+      " see docs/controller-design.md)\n\n")
+    rob = rep["robustness"]
+    grid = rob["actual_negative_damping"]
+    w(f"robustness: sampled margin [1/s] of the placed modes when the actual rock differs from the design;"
+      f" 'stable for': actual negative damping [Nm s/rad] of the sweep {grid[0]:g}..{grid[-1]:g}"
+      f" with every sampled mode stable\n")
+    rocks = list(next(iter(rob["margin_sampled_placed_at_rocks"].values())))
+    w(f"{'vector':>18}" + "".join(f"{'on ' + r:>15}" for r in rocks) + f"{'stable for':>26}\n")
+    for name, at in rob["margin_sampled_placed_at_rocks"].items():
+        rng = rob["stable_range_sampled"][name]
+        span = "never" if rng is None else f"{rng[0]:.3g} .. {rng[1]:.3g}"
+        w(f"{name:>18}" + "".join(f"{at[r]:15.4g}" for r in rocks) + f"{span:>26}\n")
+
+
+def _write_plot(rep: dict, path: Path, force: bool) -> None:
+    if path.exists() and not force:
+        raise DesignError(f"{path} exists; pass --force to overwrite it")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rob = rep["robustness"]
+    grid = np.asarray(rob["actual_negative_damping"])
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for name, margins in rob["margin_sampled_placed"].items():
+        ax.plot(grid, margins, ls="--" if name.startswith("paper") else "-", label=name)
+    for name, d in rep["rocks"].items():
+        if name != "fallback":
+            ax.axvline(d["negative_damping"], color="0.7", lw=0.8)
+            ax.text(d["negative_damping"], 1.0, name, rotation=90, va="top", ha="right", fontsize=8,
+                    transform=ax.get_xaxis_transform())
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_yscale("symlog", linthresh=1e-3)
+    ax.set_xlabel("actual negative damping [Nm s/rad]")
+    ax.set_ylabel(f"sampled margin of the placed modes, ln(rho)/Ts [1/s] (Ts = {rep['Ts']:g} s)")
+    ax.set_title(f"plant {rep['plant']}: margin < 0 is stable")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png.tmp")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format="png", dpi=120)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def run(args) -> int:
+    rep = _report(args)
+    if args.robustness_plot:
+        _write_plot(rep, Path(args.robustness_plot), args.force)
+    if args.json:
+        json.dump(rep, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        _print_tables(rep)
+        if args.robustness_plot:
+            print(f"\nrobustness plot written to {args.robustness_plot}")
+    return 0
