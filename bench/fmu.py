@@ -1,0 +1,197 @@
+"""A thin, fast wrapper over an FMPy ``FMU2Slave`` of one of the project's FMUs.
+
+Variables are addressed by name; the value-reference arrays for the hot loop are built once
+(``inputs``/``outputs`` handles), so a master step costs one setReal, one doStep and one getReal.
+Messages the FMU sends through the FMI logger are collected and attached to any error.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2StepFinishedTYPE, fmi2Real,
+                       fmi2ValueReference)
+from fmpy import calloc, free
+
+from .errors import SimulationError
+from .fmubuild import fmu_path
+
+_STATUS = {0: "OK", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
+
+
+class FMUError(SimulationError):
+    """An FMU call returned an error status; the message includes what the FMU logged."""
+
+
+class _Model:
+    """Extracted FMU and model description, shared by all instances of one model in a process."""
+
+    _cache: dict = {}
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.description = read_model_description(str(path))
+        self.unzip_dir = extract(str(path))
+        self.vr = {v.name: v.valueReference for v in self.description.modelVariables}
+        self.causality = {v.name: v.causality for v in self.description.modelVariables}
+        self.start = {v.name: float(v.start) for v in self.description.modelVariables if v.start is not None}
+
+    @classmethod
+    def get(cls, path: Path) -> "_Model":
+        key = (str(path), path.stat().st_mtime_ns)
+        if key not in cls._cache:
+            cls._cache[key] = cls(path)
+        return cls._cache[key]
+
+
+class Slave:
+    """One instantiated and initialised co-simulation FMU.
+
+    ``Slave("DrillString", parameters={...})``: parameters by name (set before initialisation); the FMU
+    is built from ``models/`` if missing or stale.
+    """
+
+    def __init__(self, model: str = "DrillString", parameters: dict | None = None, start_time: float = 0.0,
+                 path: str | Path | None = None, instance_name: str | None = None, logging_on: bool = False):
+        self.model = _Model.get(Path(path) if path else fmu_path(model))
+        self.log: list[str] = []
+        self._logger = fmi2CallbackLoggerTYPE(self._on_log)  # keep references: C holds the pointers
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = self._logger
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._callbacks.stepFinished = fmi2StepFinishedTYPE()
+        self._callbacks.componentEnvironment = None
+        md = self.model.description
+        self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=self.model.unzip_dir,
+                              modelIdentifier=md.coSimulation.modelIdentifier,
+                              instanceName=instance_name or md.modelName)
+        self._lib = self._fmu.dll
+        self._component = None
+        self._parameters = dict(parameters or {})
+        self.logging_on = logging_on
+        self._handle_cache: dict = {}
+        self.time = float(start_time)
+        self._start_time = float(start_time)
+        self._call(self._fmu.instantiate, callbacks=self._callbacks, loggingOn=logging_on)
+        self._component = self._fmu.component
+        self._initialise()
+
+    # -- FMI logger -------------------------------------------------------------------------------
+    def _on_log(self, env, instance_name, status, category, message):
+        text = message.decode(errors="replace") if message else ""
+        self.log.append(f"[{_STATUS.get(status, status)}] {text}")
+
+    def _error(self, what: str, exc: Exception | None = None) -> FMUError:
+        logged = "; ".join(self.log[-3:]) or "(the FMU logged nothing)"
+        return FMUError(f"{self.model.description.modelName}: {what} failed at t = {self.time:g}: {logged}")
+
+    def _call(self, function, *args, **kwargs):
+        try:
+            return function(*args, **kwargs)
+        except FMICallException as exc:
+            raise self._error(exc.function if hasattr(exc, "function") else str(exc), exc) from None
+        except Exception as exc:
+            if "instantiate" in str(exc).lower():
+                raise self._error("instantiation", exc) from None
+            raise
+
+    def _initialise(self):
+        self._call(self._fmu.setupExperiment, startTime=self.time)
+        self._call(self._fmu.enterInitializationMode)
+        if self._parameters:
+            self.set(self._parameters)
+        self._call(self._fmu.exitInitializationMode)
+
+    # -- values ------------------------------------------------------------------------------------
+    def value_references(self, names) -> list[int]:
+        try:
+            return [self.model.vr[n] for n in names]
+        except KeyError as exc:
+            raise FMUError(f"{self.model.description.modelName} has no variable {exc.args[0]!r} "
+                           f"(known: {', '.join(self.model.vr)})") from None
+
+    def set(self, values: dict):
+        """Set real variables by name."""
+        names = list(values)
+        vr = self.value_references(names)
+        self._call(self._fmu.setReal, vr, [float(values[n]) for n in names])
+
+    def get(self, names) -> np.ndarray:
+        """Real variables by name, as a float array in the order given."""
+        return np.array(self._call(self._fmu.getReal, self.value_references(list(names))))
+
+    def handle(self, names) -> "Handle":
+        """Preallocated value-reference/value arrays for repeated fast set/get of ``names``."""
+        key = tuple(names)
+        if key not in self._handle_cache:
+            self._handle_cache[key] = Handle(self, key)
+        return self._handle_cache[key]
+
+    def do_step(self, h: float):
+        """Advance by ``h`` seconds from the current time."""
+        status = self._lib.fmi2DoStep(self._component, fmi2Real(self.time), fmi2Real(h), 1)
+        if status > 1:
+            raise self._error(f"fmi2DoStep(h = {h:g})")
+        self.time += h
+
+    # -- life cycle --------------------------------------------------------------------------------
+    def reset(self, parameters: dict | None = None):
+        """Back to the start values and the start time (optionally with new parameters)."""
+        self._call(self._fmu.reset)
+        if parameters is not None:
+            self._parameters = dict(parameters)
+        self.time = self._start_time
+        self.log.clear()
+        self._initialise()
+
+    def close(self):
+        if self._component is not None:
+            try:
+                self._fmu.freeInstance()
+            finally:
+                self._component = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+class Handle:
+    """Fast repeated access to a fixed list of real variables (ctypes arrays built once)."""
+
+    def __init__(self, slave: Slave, names: tuple):
+        self.slave = slave
+        self.names = names
+        self.n = len(names)
+        self._vr = (fmi2ValueReference * self.n)(*slave.value_references(names))
+        self._buf = (fmi2Real * self.n)()
+        self._array = np.frombuffer(self._buf, dtype=np.float64)
+        self._get = slave._lib.fmi2GetReal
+        self._set = slave._lib.fmi2SetReal
+
+    def set(self, values):
+        """Set all variables of the handle, in its order."""
+        self._array[:] = values
+        if self._set(self.slave._component, self._vr, self.n, self._buf) > 1:
+            raise self.slave._error(f"fmi2SetReal({', '.join(self.names)})")
+
+    def get(self) -> np.ndarray:
+        """Current values in the handle's order (a view that the next get overwrites: copy to keep)."""
+        if self._get(self.slave._component, self._vr, self.n, self._buf) > 1:
+            raise self.slave._error(f"fmi2GetReal({', '.join(self.names)})")
+        return self._array

@@ -1,0 +1,75 @@
+"""Plant parameter sets of the two-mass drill-string model (``data/plants.toml``)."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from .errors import DatabaseError
+from .paths import data_dir
+
+PLANT_FIELDS = ("J_M", "J_L", "c_12", "d_12", "tau_pc")
+
+
+@dataclass(frozen=True)
+class PlantParameters:
+    """J_M, J_L [kg m^2], c_12 [Nm/rad], d_12 [Nm s/rad], tau_pc [s] (converter lag)."""
+
+    J_M: float = 1.1348
+    J_L: float = 1.1348
+    c_12: float = 3.4602
+    d_12: float = 1.3189e4
+    tau_pc: float = 0.01
+    name: str = "paper"
+
+    def __post_init__(self):
+        for fld in PLANT_FIELDS:
+            value = getattr(self, fld)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise DatabaseError(f"plant {self.name!r}: field {fld!r} must be a finite number, got {value!r}")
+        for fld in ("J_M", "J_L", "tau_pc"):
+            if getattr(self, fld) <= 0:
+                raise DatabaseError(f"plant {self.name!r}: field {fld!r} must be > 0 (got {getattr(self, fld)!r})")
+        for fld in ("c_12", "d_12"):
+            if getattr(self, fld) < 0:
+                raise DatabaseError(f"plant {self.name!r}: field {fld!r} must be >= 0 (got {getattr(self, fld)!r})")
+
+    def as_parameters(self) -> dict:
+        """The FMU parameters, by variable name."""
+        return {fld: getattr(self, fld) for fld in PLANT_FIELDS}
+
+    def scaled_down(self, factor: float, name: str | None = None) -> "PlantParameters":
+        """Divide inertias, stiffness and damping by ``factor``: time constants stay, torques shrink."""
+        return PlantParameters(J_M=self.J_M / factor, J_L=self.J_L / factor, c_12=self.c_12 / factor,
+                               d_12=self.d_12 / factor, tau_pc=self.tau_pc,
+                               name=name or f"{self.name}/{factor:g}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def load_plants(path: str | Path | None = None) -> dict:
+    path = Path(path) if path is not None else data_dir() / "plants.toml"
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        raise DatabaseError(f"plant file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise DatabaseError(f"plant file {path} is not valid TOML: {exc}") from None
+    plants = {}
+    for name, entry in doc.get("plants", {}).items():
+        missing = [f for f in PLANT_FIELDS if f not in entry]
+        if missing:
+            raise DatabaseError(f"{path}: plant {name!r} is missing field(s) {', '.join(missing)}")
+        plants[name] = PlantParameters(name=name, **{f: entry[f] for f in PLANT_FIELDS})
+    return plants
+
+
+def load_plant(name: str, path: str | Path | None = None) -> PlantParameters:
+    plants = load_plants(path)
+    if name not in plants:
+        raise DatabaseError(f"plant parameter set {name!r} is unknown (known: {', '.join(plants)})")
+    return plants[name]

@@ -1,0 +1,34 @@
+/* Stribeck bit-rock friction of the paper, eq. (3), with the sign opposing motion:
+ *
+ *   T_fric(w) = sign(w) * (T_C + (T_S - T_C) * exp(-(w / omega_S)^2)) + sigma_2 * w
+ *
+ * One source for both FMUs (DrillString and StribeckFriction), so they cannot disagree.
+ */
+#ifndef DRILLBENCH_STRIBECK_H
+#define DRILLBENCH_STRIBECK_H
+
+typedef struct {
+    double T_C;      /* Coulomb friction [Nm] */
+    double T_S;      /* static friction [Nm] */
+    double omega_S;  /* Stribeck speed [rad/s] */
+    double sigma_2;  /* viscous coefficient [Nm s/rad] */
+} StribeckParameters;
+
+/* Magnitude of the speed-dependent (non-viscous) part at |w|: T_C + (T_S - T_C) exp(-(w/omega_S)^2). */
+double stribeck_magnitude(const StribeckParameters *p, double w);
+
+/* Kinetic friction torque at speed w with the motion direction given by `direction` (+1 or -1):
+ * direction * stribeck_magnitude(|w|) + sigma_2 * w. Using a fixed direction keeps the law smooth
+ * within one slip phase, including at w == 0 right after break-away. */
+double stribeck_kinetic(const StribeckParameters *p, double w, int direction);
+
+/* Eq. (3) as written: sign(w) (...) + sigma_2 w, 0 at w == 0. */
+double stribeck_torque(const StribeckParameters *p, double w);
+
+/* Is there any rock contact (some friction parameter non-zero)? */
+int stribeck_has_contact(const StribeckParameters *p);
+
+/* Check physical validity; returns NULL if valid, else a static message naming the field. */
+const char *stribeck_check(const StribeckParameters *p);
+
+#endif

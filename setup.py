@@ -1,0 +1,46 @@
+"""Build hook: compile the FMUs from models/ as part of ``pip install``.
+
+Metadata lives in pyproject.toml. ``build_py`` additionally (1) builds the FMUs and (2) for a regular
+(non-editable) install copies data/ and models/ into the package, so an installed drillbench finds its
+rock database and can rebuild its FMUs. For an editable install the FMUs go to the checkout's fmus/.
+"""
+
+import importlib.util
+import shutil
+import sys
+from pathlib import Path
+
+from setuptools import setup
+from setuptools.command.build_py import build_py
+
+ROOT = Path(__file__).resolve().parent
+
+
+def _load_builder():
+    # Import bench/fmubuild.py without importing the package (its dependencies may not be installed yet).
+    pkg = importlib.util.spec_from_file_location("bench", ROOT / "bench" / "__init__.py",
+                                                 submodule_search_locations=[str(ROOT / "bench")])
+    module = importlib.util.module_from_spec(pkg)
+    sys.modules.setdefault("bench", module)
+    pkg.loader.exec_module(module)
+    from bench import fmubuild  # noqa: E402
+    return fmubuild
+
+
+class BuildPyWithFMUs(build_py):
+    def run(self):
+        super().run()
+        fmubuild = _load_builder()
+        if getattr(self, "editable_mode", False):
+            out = ROOT / "fmus"
+        else:
+            package = Path(self.build_lib) / "bench"
+            shutil.copytree(ROOT / "data", package / "_data", dirs_exist_ok=True)
+            shutil.copytree(ROOT / "models", package / "_models", dirs_exist_ok=True)
+            out = package / "_fmus"
+        for model in fmubuild.MODELS:
+            path = fmubuild.build_fmu(model, out_dir=out, root=ROOT / "models")
+            print(f"built {path}")
+
+
+setup(cmdclass={"build_py": BuildPyWithFMUs})
