@@ -1,0 +1,652 @@
+"""``drillbench fit``: Stribeck curves (eq. (3) of the paper) from rig measurement runs.
+
+A run is ``RUN.csv`` (columns ``time_s``, ``omega_rad_s`` = motor speed, ``current_A`` = motor
+current, steady sample rate) plus the sidecar ``RUN.toml`` (``rock``, ``lubricant``, ``k_t_Nm_per_A``,
+``J_kgm2`` and optionally ``no_load_run``). The speed program holds constant-speed plateaus in both
+directions. The steps, all at rig scale:
+
+1. plateaus: windows where the smoothed speed stays inside a tolerance band for long enough; stuck
+   (near-zero) windows and the transitions between plateaus are left out;
+2. torque per plateau: T = k_t * mean(I) - J * (d omega/dt), the slope fitted over the window (so the
+   mean inertia torque is removed even on a slightly drifting plateau); current samples further than
+   5 robust standard deviations from the plateau median (spikes) are dropped;
+3. the no-load run's friction, interpolated at the same speed in the same direction, is subtracted;
+4. both directions are folded onto one odd-symmetric curve: the fit uses |omega| and
+   sign(omega) * T, i.e. it assumes T_fric(-w) = -T_fric(w), as eq. (3) does;
+5. eq. (3) is fitted by least squares, eq. (4), robust to outlying plateaus (Huber loss); 95 %
+   confidence intervals come from the Jacobian at the solution and Student's t.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import difflib
+import hashlib
+import json
+import math
+import sys
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DatabaseError, IngestError
+from .rocks import FRICTION_FIELDS, NO_CONTACT, Rock, load_database, validate_rock
+
+COLUMNS = ("time_s", "omega_rad_s", "current_A")
+SIDECAR_KEYS = ("rock", "lubricant", "k_t_Nm_per_A", "J_kgm2")
+N_PARAMETERS = len(FRICTION_FIELDS)
+
+
+# ---------------------------------------------------------------------------------------------------
+# reading runs
+
+
+@dataclass(frozen=True)
+class Run:
+    """One measurement run: samples plus its sidecar."""
+
+    path: Path
+    time_s: np.ndarray
+    omega_rad_s: np.ndarray
+    current_A: np.ndarray
+    rock: str
+    lubricant: str
+    k_t_Nm_per_A: float
+    J_kgm2: float
+    no_load_run: Path | None = None
+
+
+def read_sidecar(csv_path: Path) -> dict:
+    """The sidecar ``RUN.toml`` of ``RUN.csv``, with every required key present and sane."""
+    path = Path(csv_path).with_suffix(".toml")
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        raise IngestError(f"sidecar {path} of run {csv_path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise IngestError(f"sidecar {path} is not valid TOML: {exc}") from None
+    for key in SIDECAR_KEYS:
+        if key not in doc:
+            raise IngestError(f"sidecar {path} is missing key {key!r} (required: {', '.join(SIDECAR_KEYS)})")
+    for key in ("rock", "lubricant"):
+        if not isinstance(doc[key], str):
+            raise IngestError(f"sidecar {path}: key {key!r} must be a string, got {doc[key]!r}")
+    for key in ("k_t_Nm_per_A", "J_kgm2"):
+        value = doc[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise IngestError(f"sidecar {path}: key {key!r} must be a finite number, got {value!r}")
+    if doc["k_t_Nm_per_A"] <= 0:
+        raise IngestError(f"sidecar {path}: key 'k_t_Nm_per_A' must be > 0, got {doc['k_t_Nm_per_A']!r}")
+    if doc["J_kgm2"] < 0:
+        raise IngestError(f"sidecar {path}: key 'J_kgm2' must be >= 0, got {doc['J_kgm2']!r}")
+    if "no_load_run" in doc:
+        if not isinstance(doc["no_load_run"], str) or not doc["no_load_run"]:
+            raise IngestError(f"sidecar {path}: key 'no_load_run' must be a path, got {doc['no_load_run']!r}")
+        no_load = (path.parent / doc["no_load_run"]).resolve()
+        if not no_load.is_file():
+            raise IngestError(f"sidecar {path}: no_load_run {doc['no_load_run']!r} does not exist ({no_load})")
+        doc = {**doc, "no_load_run": no_load}
+    return doc
+
+
+def read_samples(csv_path: Path) -> dict:
+    """The three columns of ``RUN.csv`` as float arrays; refuses missing columns, NaN and bad time."""
+    import pandas as pd
+
+    csv_path = Path(csv_path)
+    try:
+        frame = pd.read_csv(csv_path, comment="#", skipinitialspace=True)
+    except FileNotFoundError:
+        raise IngestError(f"run {csv_path} does not exist") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise IngestError(f"run {csv_path} is not a readable CSV file: {exc}") from None
+    header = [str(c).strip() for c in frame.columns]
+    frame.columns = header
+    for col in COLUMNS:
+        if col not in header:
+            close = difflib.get_close_matches(col, header, n=1, cutoff=0.5)
+            hint = f" (found {close[0]!r}: misnamed?)" if close else ""
+            raise IngestError(f"run {csv_path} has no column {col!r}{hint}; columns are {', '.join(header)}")
+    out = {}
+    for col in COLUMNS:
+        values = pd.to_numeric(frame[col], errors="coerce").to_numpy(dtype=float)
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise IngestError(
+                f"run {csv_path}: column {col!r} holds {bad.size} NaN or non-numeric value(s),"
+                f" first at data row {bad[0] + 1}"
+            )
+        out[col] = values
+    t = out["time_s"]
+    if t.size < 10:
+        raise IngestError(f"run {csv_path} holds only {t.size} samples")
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        i = int(np.flatnonzero(steps <= 0)[0])
+        raise IngestError(
+            f"run {csv_path}: time is not strictly increasing (data row {i + 2}: {t[i + 1]!r} s after {t[i]!r} s)"
+        )
+    return out
+
+
+def read_run(csv_path: str | Path) -> Run:
+    csv_path = Path(csv_path)
+    side = read_sidecar(csv_path)
+    samples = read_samples(csv_path)
+    return Run(path=csv_path, time_s=samples["time_s"], omega_rad_s=samples["omega_rad_s"],
+               current_A=samples["current_A"], rock=side["rock"], lubricant=side["lubricant"],
+               k_t_Nm_per_A=float(side["k_t_Nm_per_A"]), J_kgm2=float(side["J_kgm2"]),
+               no_load_run=side.get("no_load_run"))
+
+
+# ---------------------------------------------------------------------------------------------------
+# plateaus and friction points
+
+
+@dataclass(frozen=True)
+class PlateauSettings:
+    """How steady a window must be to count as a plateau.
+
+    A sample is steady when the speed, smoothed over ``smooth_s``, stays within
+    max(rel_tol * |omega|, abs_tol_rad_s) over a centred window of ``window_s``; runs of steady samples
+    longer than ``min_duration_s`` (after dropping ``trim_s`` at both ends) are plateaus, unless their
+    mean speed is below ``omega_min_rad_s`` (a stuck bit is not a point of the kinetic friction curve).
+    """
+
+    smooth_s: float = 0.05
+    window_s: float = 0.2
+    rel_tol: float = 0.03
+    abs_tol_rad_s: float = 2e-3
+    min_duration_s: float = 0.5
+    trim_s: float = 0.1
+    omega_min_rad_s: float = 5e-3
+
+
+def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
+    if n <= 1:
+        return x.copy()
+    kernel = np.ones(n) / n
+    padded = np.pad(x, (n // 2, n - 1 - n // 2), mode="edge")
+    return np.convolve(padded, kernel, mode="valid")
+
+
+def find_plateaus(time_s, omega_rad_s, settings: PlateauSettings = PlateauSettings()) -> list:
+    """Index slices of the steady-speed plateaus, in time order."""
+    from scipy.ndimage import maximum_filter1d, minimum_filter1d
+
+    t = np.asarray(time_s, dtype=float)
+    omega = np.asarray(omega_rad_s, dtype=float)
+    dt = float(np.median(np.diff(t)))
+    smooth = _moving_average(omega, max(1, round(settings.smooth_s / dt)))
+    n_window = max(3, round(settings.window_s / dt) | 1)
+    spread = maximum_filter1d(smooth, n_window) - minimum_filter1d(smooth, n_window)
+    tolerance = np.maximum(settings.rel_tol * np.abs(smooth), settings.abs_tol_rad_s)
+    steady = spread <= tolerance
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], steady.astype(np.int8), [0]))))
+    plateaus = []
+    for start, stop in zip(edges[::2], edges[1::2]):
+        t0, t1 = t[start] + settings.trim_s, t[stop - 1] - settings.trim_s
+        if t1 - t0 < settings.min_duration_s:
+            continue
+        i0, i1 = np.searchsorted(t, [t0, t1], side="left")
+        if abs(np.mean(omega[i0:i1])) < settings.omega_min_rad_s:
+            continue
+        plateaus.append(slice(int(i0), int(i1)))
+    return plateaus
+
+
+@dataclass(frozen=True)
+class FrictionPoints:
+    """One point per plateau: mean speed and friction torque (signed as measured) with spreads."""
+
+    omega_rad_s: np.ndarray
+    torque_Nm: np.ndarray
+    omega_spread: np.ndarray  # standard deviation of the speed samples on the plateau
+    torque_spread: np.ndarray  # standard deviation of the torque samples on the plateau
+    n_samples: np.ndarray
+    t_start_s: np.ndarray
+    t_end_s: np.ndarray
+
+    def __len__(self):
+        return len(self.omega_rad_s)
+
+    def folded(self):
+        """(|omega|, sign(omega) * T): both directions on the odd-symmetric curve's positive branch."""
+        s = np.sign(self.omega_rad_s)
+        return np.abs(self.omega_rad_s), s * self.torque_Nm
+
+
+def _plateau_point(run: Run, idx: slice):
+    t = run.time_s[idx]
+    omega = run.omega_rad_s[idx]
+    torque = run.k_t_Nm_per_A * run.current_A[idx]
+    median = np.median(torque)
+    mad = 1.4826 * np.median(np.abs(torque - median))
+    keep = np.abs(torque - median) <= 5 * mad if mad > 0 else np.ones(torque.size, bool)
+    # the mean of J domega/dt over the window is J times the window's speed slope
+    slope = np.polyfit(t - t.mean(), omega, 1)[0]
+    friction = torque[keep].mean() - run.J_kgm2 * slope
+    return omega.mean(), friction, omega.std(), torque[keep].std(), int(keep.sum()), t[0], t[-1]
+
+
+def friction_points(run: Run, settings: PlateauSettings = PlateauSettings()) -> FrictionPoints:
+    """Friction-curve points of one run, before any no-load subtraction."""
+    rows = [_plateau_point(run, idx) for idx in find_plateaus(run.time_s, run.omega_rad_s, settings)]
+    cols = list(zip(*rows)) if rows else [()] * 7
+    return FrictionPoints(*(np.asarray(c, dtype=float) for c in cols[:4]),
+                          np.asarray(cols[4], dtype=int), *(np.asarray(c, dtype=float) for c in cols[5:]))
+
+
+def subtract_no_load(points: FrictionPoints, no_load: FrictionPoints, match_tol: float = 0.1) -> FrictionPoints:
+    """``points`` minus the rig's own friction, interpolated at the same |omega| in the same direction.
+
+    Each loaded plateau must lie within the no-load run's speed range of that direction (widened by
+    ``match_tol`` relative), otherwise the rig friction there is unknown.
+    """
+    torque = points.torque_Nm.copy()
+    spread = points.torque_spread.copy()
+    for sign, name in ((1.0, "positive"), (-1.0, "negative")):
+        mine = np.sign(points.omega_rad_s) == sign
+        if not mine.any():
+            continue
+        theirs = np.sign(no_load.omega_rad_s) == sign
+        if not theirs.any():
+            raise IngestError(f"the no-load run has no plateau in the {name} direction")
+        speed = np.abs(no_load.omega_rad_s[theirs])
+        order = np.argsort(speed)
+        speed = speed[order]
+        rig_torque = no_load.torque_Nm[theirs][order]
+        rig_spread = no_load.torque_spread[theirs][order]
+        wanted = np.abs(points.omega_rad_s[mine])
+        outside = (wanted < speed[0] * (1 - match_tol)) | (wanted > speed[-1] * (1 + match_tol))
+        if outside.any():
+            raise IngestError(
+                f"the no-load run's {name} plateaus ({speed[0]:.4g} to {speed[-1]:.4g} rad/s) do not cover"
+                f" the loaded plateau at {sign * wanted[outside][0]:.4g} rad/s"
+            )
+        torque[mine] -= np.interp(wanted, speed, rig_torque)
+        spread[mine] = np.hypot(spread[mine], np.interp(wanted, speed, rig_spread))
+    return FrictionPoints(points.omega_rad_s, torque, points.omega_spread, spread, points.n_samples,
+                          points.t_start_s, points.t_end_s)
+
+
+# ---------------------------------------------------------------------------------------------------
+# fitting eq. (3)
+
+
+def stribeck(omega, T_C, T_S, omega_S, sigma_2):
+    """Eq. (3) on the positive branch (omega >= 0)."""
+    omega = np.asarray(omega, dtype=float)
+    return T_C + (T_S - T_C) * np.exp(-((omega / omega_S) ** 2)) + sigma_2 * omega
+
+
+def _stribeck_jacobian(omega, T_C, T_S, omega_S, sigma_2):
+    e = np.exp(-((omega / omega_S) ** 2))
+    return np.column_stack([1.0 - e, e, (T_S - T_C) * e * 2.0 * omega**2 / omega_S**3, omega])
+
+
+def _linear_given_omega_S(omega, torque, omega_S):
+    """For a fixed omega_S eq. (3) is linear in (T_C, T_S, sigma_2): their least-squares values and SSE."""
+    e = np.exp(-((omega / omega_S) ** 2))
+    A = np.column_stack([1.0 - e, e, omega])
+    coef, *_ = np.linalg.lstsq(A, torque, rcond=None)
+    r = A @ coef - torque
+    return coef, float(r @ r)
+
+
+def _initial_guess(omega, torque):
+    """Best omega_S on a log grid across the measured speeds, with its linear (T_C, T_S, sigma_2)."""
+    grid = np.geomspace(omega.min() * 0.5, omega.max(), 60)
+    best = min(grid, key=lambda w: _linear_given_omega_S(omega, torque, w)[1])
+    (T_C, T_S, sigma_2), _ = _linear_given_omega_S(omega, torque, best)
+    return np.array([T_C, T_S, best, sigma_2])
+
+
+@dataclass(frozen=True)
+class StribeckFit:
+    """Fitted eq. (3) at rig scale, with 95 % confidence intervals and the fit residual."""
+
+    T_C: float
+    T_S: float
+    omega_S: float
+    sigma_2: float
+    ci95: dict  # parameter -> (low, high)
+    rmse: float  # root-mean-square residual over the points [Nm]
+    n_points: int
+    covariance: np.ndarray = field(repr=False, compare=False)
+
+    def as_json(self) -> dict:
+        """Exactly the keys of ``drillbench fit --json``."""
+        return {"T_C": self.T_C, "T_S": self.T_S, "omega_S": self.omega_S, "sigma_2": self.sigma_2,
+                "ci95": {k: [float(lo), float(hi)] for k, (lo, hi) in self.ci95.items()},
+                "rmse": self.rmse, "n_points": self.n_points}
+
+    def values(self) -> dict:
+        return {k: getattr(self, k) for k in FRICTION_FIELDS}
+
+
+def fit_stribeck(omega, torque, min_points: int = 6, below: float = 1 / math.sqrt(2), above: float = 1.5,
+                 what: str = "run") -> StribeckFit:
+    """Robust least-squares fit of eq. (3) to points (omega >= 0, T) on the positive branch.
+
+    Loss: Huber with a scale of 1.5 robust standard deviations of the residuals of an initial fit, so
+    ordinary points weigh as in eq. (4) and only outliers are down-weighted. Covariance: s^2 (J^T W J)^-1
+    with the Huber weights W and s^2 = sum(W r^2) / (n - 4); intervals: +- t_{0.975, n-4} sqrt(diag).
+    Identifiability needs a plateau at or below ``below`` * omega_S (the steepest part of the Stribeck
+    drop is at omega_S/sqrt(2)) and one at or above ``above`` * omega_S (where the drop has faded).
+    """
+    from scipy.optimize import least_squares
+    from scipy.stats import t as student_t
+
+    omega = np.asarray(omega, dtype=float)
+    torque = np.asarray(torque, dtype=float)
+    n = omega.size
+    if n < min_points:
+        raise IngestError(f"{what}: only {n} plateau(s) found, at least {min_points} are needed to fit"
+                          f" the {N_PARAMETERS} parameters of eq. (3)")
+    if np.any(omega <= 0):
+        raise IngestError(f"{what}: friction points need omega > 0 (fold both directions first)")
+    x0 = _initial_guess(omega, torque)
+    r0 = stribeck(omega, *x0) - torque
+    sigma = 1.4826 * np.median(np.abs(r0 - np.median(r0)))
+    f_scale = max(1.5 * sigma, 1e-9 * max(1.0, float(np.max(np.abs(torque)))))
+
+    def residual(p):
+        return stribeck(omega, *p) - torque
+
+    def jacobian(p):
+        return _stribeck_jacobian(omega, *p)
+
+    res = least_squares(residual, x0, jac=jacobian, loss="huber", f_scale=f_scale, x_scale="jac",
+                        method="trf", max_nfev=2000)
+    if not res.success or not np.all(np.isfinite(res.x)):
+        raise IngestError(f"{what}: the fit of eq. (3) did not converge ({res.message})")
+    T_C, T_S, omega_S, sigma_2 = res.x
+    omega_S = abs(omega_S)  # eq. (3) depends on omega_S^2 only
+    p = np.array([T_C, T_S, omega_S, sigma_2])
+    r = residual(p)
+    z = (r / f_scale) ** 2
+    weight = np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
+    J = jacobian(p)
+    dof = n - N_PARAMETERS
+    s2 = float(np.sum(weight * r**2) / dof)
+    try:
+        covariance = s2 * np.linalg.inv(J.T @ (weight[:, None] * J))
+    except np.linalg.LinAlgError:
+        raise IngestError(f"{what}: the parameters of eq. (3) are not identifiable from these points"
+                          " (singular Jacobian)") from None
+    stderr = np.sqrt(np.diag(covariance))
+    if not np.all(np.isfinite(stderr)):
+        raise IngestError(f"{what}: the parameters of eq. (3) are not identifiable from these points")
+    half = student_t.ppf(0.975, dof) * stderr
+    _check_physical(p, omega, below, above, what)
+    ci95 = {k: (float(v - h), float(v + h)) for k, v, h in zip(FRICTION_FIELDS, p, half)}
+    return StribeckFit(T_C=float(T_C), T_S=float(T_S), omega_S=float(omega_S), sigma_2=float(sigma_2),
+                       ci95=ci95, rmse=float(np.sqrt(np.mean(r**2))), n_points=int(n), covariance=covariance)
+
+
+def _check_physical(p, omega, below, above, what):
+    T_C, T_S, omega_S, sigma_2 = p
+    problems = []
+    if T_C < 0:
+        problems.append(f"T_C = {T_C:.4g} Nm is negative")
+    if T_S < T_C:
+        problems.append(f"T_S = {T_S:.4g} Nm is below T_C = {T_C:.4g} Nm (no Stribeck drop)")
+    if sigma_2 < 0:
+        problems.append(f"sigma_2 = {sigma_2:.4g} Nm s/rad is negative")
+    if problems:
+        raise IngestError(f"{what}: the fit gives unphysical parameters: {'; '.join(problems)}")
+    if omega.min() > below * omega_S:
+        raise IngestError(f"{what}: no plateau below the Stribeck speed: the slowest is {omega.min():.4g} rad/s,"
+                          f" fitted omega_S = {omega_S:.4g} rad/s needs one at or below {below * omega_S:.4g} rad/s")
+    if omega.max() < above * omega_S:
+        raise IngestError(f"{what}: no plateau above the Stribeck speed: the fastest is {omega.max():.4g} rad/s,"
+                          f" fitted omega_S = {omega_S:.4g} rad/s needs one at or above {above * omega_S:.4g} rad/s")
+
+
+# ---------------------------------------------------------------------------------------------------
+# one run end to end
+
+
+@dataclass(frozen=True)
+class RunFit:
+    run: Run
+    points: FrictionPoints  # after no-load subtraction (if the run names a no-load run)
+    raw_points: FrictionPoints  # before it
+    fit: StribeckFit
+    subtracted_no_load: bool
+
+
+def fit_run(csv_path: str | Path, subtract: bool = True, settings: PlateauSettings = PlateauSettings()) -> RunFit:
+    """Read, reduce and fit one run; ``subtract=False`` ignores the run's no-load run (for comparison)."""
+    run = read_run(csv_path)
+    what = f"run {run.path}"
+    raw = friction_points(run, settings)
+    points = raw
+    if subtract and run.no_load_run is not None:
+        no_load = _read_no_load(run)
+        no_load_points = friction_points(no_load, settings)
+        if len(no_load_points) == 0:
+            raise IngestError(f"no-load run {no_load.path} of {run.path} holds no steady plateau")
+        points = subtract_no_load(raw, no_load_points)
+    omega, torque = points.folded()
+    fit = fit_stribeck(omega, torque, what=what)
+    return RunFit(run=run, points=points, raw_points=raw, fit=fit,
+                  subtracted_no_load=subtract and run.no_load_run is not None)
+
+
+def _read_no_load(run: Run) -> Run:
+    """The no-load run; without a sidecar of its own it shares the loaded run's k_t and J."""
+    path = run.no_load_run
+    if path.with_suffix(".toml").is_file():
+        return read_run(path)
+    s = read_samples(path)
+    return Run(path=path, time_s=s["time_s"], omega_rad_s=s["omega_rad_s"], current_A=s["current_A"],
+               rock=NO_CONTACT.name, lubricant=run.lubricant, k_t_Nm_per_A=run.k_t_Nm_per_A, J_kgm2=run.J_kgm2)
+
+
+def rock_from_fit(result: RunFit, name: str | None = None, digits: int = 6) -> Rock:
+    """The database rock of a fitted run, values rounded to ``digits`` significant digits, with provenance."""
+    name = name or result.run.rock
+    if not name or name == NO_CONTACT.name:
+        raise IngestError(f"run {result.run.path}: no rock name (sidecar 'rock' is {result.run.rock!r}); give --name")
+    fit = result.fit
+    provenance = {
+        "source": "drillbench fit",
+        "file": str(result.run.path.resolve()),
+        "sha256": hashlib.sha256(result.run.path.read_bytes()).hexdigest(),
+        "date": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
+        "lubricant": result.run.lubricant,
+        "no_load_run": str(result.run.no_load_run) if result.subtracted_no_load else "",
+        "ci95": {k: [_round(lo, digits), _round(hi, digits)] for k, (lo, hi) in fit.ci95.items()},
+        "rmse_Nm": _round(fit.rmse, digits),
+        "n_points": fit.n_points,
+    }
+    entry = {k: _round(v, digits) for k, v in fit.values().items()}
+    entry.update(lubricant=result.run.lubricant, provenance=provenance)
+    try:
+        return validate_rock(name, entry, source=f"fit of {result.run.path}")
+    except DatabaseError as exc:
+        raise IngestError(str(exc)) from None
+
+
+def _round(x: float, digits: int) -> float:
+    return float(f"{x:.{digits}g}")
+
+
+# ---------------------------------------------------------------------------------------------------
+# plots (like the paper's Fig. 5)
+
+
+def _axes(title):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ax.set_xlabel(r"friction speed $|\omega|$ [rad/s]")
+    ax.set_ylabel(r"friction torque $T_{fric}$ [Nm] (rig scale)")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    return fig, ax
+
+
+def _draw_points(ax, points: FrictionPoints, color):
+    omega, torque = points.folded()
+    for sign, marker, label in ((1, "o", "+"), (-1, "s", "-")):
+        m = np.sign(points.omega_rad_s) == sign
+        if m.any():
+            ax.errorbar(omega[m], torque[m], xerr=points.omega_spread[m], yerr=points.torque_spread[m],
+                        fmt=marker, ms=4, color=color, mfc="none" if sign < 0 else color, capsize=2, lw=0.8)
+
+
+def _draw_curve(ax, rock_like, omega_max, color, label):
+    w = np.linspace(1e-4, omega_max, 400)
+    ax.plot(w, stribeck(w, rock_like.T_C, rock_like.T_S, rock_like.omega_S, rock_like.sigma_2), color=color,
+            label=label)
+
+
+def _save(fig, ax, png):
+    ax.set_xlim(left=0)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    png = Path(png)
+    tmp = png.with_name(f".{png.name}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    tmp.replace(png)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def plot_fits(results: list, png: str | Path) -> None:
+    """Points (spread as error bars; filled: positive direction, open: negative) and fitted curves."""
+    fig, ax = _axes("Stribeck curves measured on the rig")
+    for i, res in enumerate(results):
+        color = f"C{i % 10}"
+        _draw_points(ax, res.points, color)
+        omega_max = float(np.max(np.abs(res.points.omega_rad_s))) * 1.05
+        _draw_curve(ax, res.fit, omega_max, color, f"{res.run.rock} (fit, {res.fit.n_points} plateaus)")
+    _save(fig, ax, png)
+
+
+def plot_database(db, png: str | Path, results: dict | None = None) -> None:
+    """All rocks of the database; measured points for rocks whose run is given or still on disk."""
+    results = dict(results or {})
+    fig, ax = _axes(f"Stribeck curves of the rock database ({len(db)} rocks)")
+    omega_max = max(3.0 * rock.omega_S for rock in db)
+    for i, rock in enumerate(db):
+        color = f"C{i % 10}"
+        res = results.get(rock.name) or _refit_from_provenance(rock)
+        if res is not None:
+            _draw_points(ax, res.points, color)
+            omega_max = max(omega_max, float(np.max(np.abs(res.points.omega_rad_s))) * 1.05)
+    for i, rock in enumerate(db):
+        _draw_curve(ax, rock, omega_max, f"C{i % 10}", f"{rock.name} ({rock.lubricant or 'no lubricant'})")
+    _save(fig, ax, png)
+
+
+def _refit_from_provenance(rock: Rock):
+    path = rock.provenance.get("file")
+    if not path or not Path(path).is_file() or not Path(path).with_suffix(".toml").is_file():
+        return None
+    try:
+        return fit_run(path)
+    except IngestError:
+        return None
+
+
+# ---------------------------------------------------------------------------------------------------
+# command line
+
+
+def configure_parser(parser) -> None:
+    parser.add_argument("runs", nargs="*", metavar="RUN.csv",
+                        help="measurement runs (or folders of them); no-load runs named by another run's"
+                             " sidecar, or with rock = 'none', are used for subtraction only")
+    parser.add_argument("--json", action="store_true",
+                        help="print the fit as JSON (keys T_C, T_S, omega_S, sigma_2, ci95, rmse, n_points),"
+                             " one object per line and run")
+    parser.add_argument("--add-to-database", action="store_true", help="write the fitted rock(s) into the database")
+    parser.add_argument("--force", action="store_true", help="with --add-to-database: replace an existing rock")
+    parser.add_argument("--database", type=Path, default=None, help="rock database (default data/rocks.toml)")
+    parser.add_argument("--name", default=None, help="rock name to use instead of the sidecar's (one run only)")
+    parser.add_argument("--plot", type=Path, default=None, metavar="PNG", help="Fig. 5-like plot of the fitted runs")
+    parser.add_argument("--plot-database", type=Path, default=None, metavar="PNG",
+                        help="Fig. 5-like plot of every rock in the database (after any update)")
+
+
+def expand_runs(paths) -> list:
+    """Runs to fit: folders expanded to their *.csv; no-load runs (referenced or rock = 'none') left out."""
+    files = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            files += sorted(p.glob("*.csv"))
+        else:
+            files.append(p)
+    referenced = set()
+    for f in files:
+        side = f.with_suffix(".toml")
+        if side.is_file():
+            try:
+                with open(side, "rb") as fh:
+                    doc = tomllib.load(fh)
+            except tomllib.TOMLDecodeError:
+                continue  # reported properly when the run itself is read
+            if isinstance(doc.get("no_load_run"), str):
+                referenced.add((side.parent / doc["no_load_run"]).resolve())
+            if doc.get("rock") == NO_CONTACT.name:
+                referenced.add(f.resolve())
+    return [f for f in files if f.resolve() not in referenced]
+
+
+def _report(res: RunFit) -> str:
+    fit = res.fit
+    units = {"T_C": "Nm", "T_S": "Nm", "omega_S": "rad/s", "sigma_2": "Nm s/rad"}
+    note = "no-load run subtracted" if res.subtracted_no_load else "no no-load run"
+    lines = [f"{res.run.rock} ({res.run.path}): {fit.n_points} plateaus, {note}, rmse {fit.rmse:.3g} Nm"]
+    for k in FRICTION_FIELDS:
+        lo, hi = fit.ci95[k]
+        lines.append(f"  {k:8s} = {getattr(fit, k):10.5g} {units[k]:9s} 95 % CI [{lo:.5g}, {hi:.5g}]")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from .rockdb_write import updated_text, write_atomic
+    from .rocks import default_database_path
+
+    runs = expand_runs(args.runs)
+    if not runs and args.plot_database is None:
+        raise IngestError("no runs given (and no --plot-database)")
+    if args.name and len(runs) != 1:
+        raise IngestError(f"--name needs exactly one run, got {len(runs)}")
+    if args.force and not args.add_to_database:
+        raise IngestError("--force only makes sense with --add-to-database")
+    results = [fit_run(p) for p in runs]  # every run is fitted before anything is written
+    db_path = Path(args.database) if args.database else default_database_path()
+    db = load_database(db_path)
+    if args.add_to_database:
+        rocks = [rock_from_fit(r, args.name) for r in results]
+        names = [r.name for r in rocks]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise IngestError(f"several runs would write the same rock: {', '.join(dupes)}")
+        text = db_path.read_text(encoding="utf-8")
+        for rock in rocks:
+            text = updated_text(text, rock, force=args.force, source=str(db_path))
+        write_atomic(db_path, text)
+        db = load_database(db_path)
+    for res in results:
+        print(json.dumps(res.fit.as_json()) if args.json else _report(res))
+    if args.add_to_database and not args.json:
+        print(f"wrote {', '.join(r.name for r in rocks)} to {db_path}", file=sys.stderr)
+    if args.plot is not None and results:
+        plot_fits(results, args.plot)
+    if args.plot_database is not None:
+        names = [args.name] if args.name else [r.run.rock for r in results]
+        plot_database(db, args.plot_database, dict(zip(names, results)))
+    return 0
