@@ -1,0 +1,154 @@
+"""The SYNC-paced real-time loop with a pluggable controller.
+
+Each cycle k (deadline t0 + k * period): SYNC, wait for the drive's sample, safety checks,
+``controller(t_k, feedback) -> torque request [Nm]``, safety clamp and rate limit, send. Every cycle
+is written to a line-buffered CSV as it happens (flushed per line, so a killed process leaves all
+completed cycles on disk). A cycle without feedback holds the last command and counts as missed;
+the watchdog decides when that becomes a stop. A cycle that starts more than one period late skips
+the deadlines it overran (counted as skipped) instead of bursting to catch up.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from .drive import Drive
+from .errors import SafetyStop
+from .safety import Safety
+
+COLUMNS = ("cycle", "t_s", "lateness_s", "latency_s", "compute_s", "omega_1", "phi_1", "torque", "current",
+           "statusword", "state", "T_request", "T_command", "feedback", "event")
+
+
+def sleep_until(deadline: float) -> None:
+    # sleep coarse, then spin the last 0.5 ms: time.sleep alone overshoots by a scheduler tick
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return
+        time.sleep(remaining - 5e-4 if remaining > 1e-3 else 0)
+
+
+def percentiles(values) -> dict:
+    """p50, p99, max [s] of ``values`` (NaNs dropped); empty -> NaNs."""
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if x.size == 0:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan, "n": 0}
+    return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)), "max": float(x.max()),
+            "n": int(x.size)}
+
+
+@dataclass
+class LoopResult:
+    cycles: int = 0
+    missed_feedback: int = 0
+    skipped_cycles: int = 0
+    stop: dict | None = None          # safety report if the run was stopped, else None
+    interrupted: bool = False
+    log_path: Path | None = None
+    lateness: list = field(default_factory=list, repr=False)
+    period_error: list = field(default_factory=list, repr=False)
+    latency: list = field(default_factory=list, repr=False)
+    compute: list = field(default_factory=list, repr=False)
+
+    def timing(self) -> dict:
+        """Timing statistics [s]: SYNC lateness and period error, compute time, feedback latency."""
+        return {"sync_lateness_s": percentiles(self.lateness),
+                "period_error_s": percentiles(np.abs(self.period_error)),
+                "compute_s": percentiles(self.compute),
+                "feedback_latency_s": percentiles(self.latency),
+                "cycles": self.cycles, "missed_feedback": self.missed_feedback,
+                "skipped_cycles": self.skipped_cycles}
+
+
+def _num(x, fmt="{:.6g}"):
+    return "" if x is None or (isinstance(x, float) and not math.isfinite(x)) else fmt.format(x)
+
+
+def run_loop(drive: Drive, controller, safety: Safety, *, period_s: float, duration_s: float,
+             log_path: str | Path, feedback_timeout_s: float | None = None) -> LoopResult:
+    """Run ``controller`` on ``drive`` for ``duration_s``; always ends with a quick stop and disable.
+
+    ``controller(t_s, feedback) -> torque_Nm`` may carry ``log_columns`` (names) and
+    ``log_values()`` (values of the last call) to add its own signals to the cycle log.
+    Ctrl-C (KeyboardInterrupt) ends the run the same way and sets ``interrupted``.
+    """
+    feedback_timeout_s = 0.6 * period_s if feedback_timeout_s is None else feedback_timeout_s
+    extra = tuple(getattr(controller, "log_columns", ()))
+    result = LoopResult(log_path=Path(log_path))
+    safety.check_ready()
+    with open(log_path, "w", newline="", buffering=1) as fh:   # line-buffered: one flush per cycle
+        writer = csv.writer(fh, lineterminator="\n")
+        writer.writerow(COLUMNS + extra)
+        k = 0
+        T_request = 0.0
+        last_sync = None
+        t0 = time.monotonic() + period_s
+        try:
+            try:
+                while k * period_s < duration_s - 1e-9:
+                    deadline = t0 + k * period_s
+                    sleep_until(deadline)
+                    t_sync = drive.sync()
+                    result.lateness.append(t_sync - deadline)
+                    if last_sync is not None:
+                        result.period_error.append(t_sync - last_sync - period_s)
+                    last_sync = t_sync
+                    fb = drive.read_feedback(feedback_timeout_s)
+                    t = k * period_s
+                    event = ""
+                    latency = compute = None
+                    if fb is None:
+                        result.missed_feedback += 1
+                        event = "no feedback"
+                    safety.check(fb, k)
+                    if fb is not None:
+                        latency = fb.timestamp - t_sync
+                        c0 = time.perf_counter()
+                        T_request = float(controller(t, fb))
+                        compute = time.perf_counter() - c0
+                        result.latency.append(latency)
+                        result.compute.append(compute)
+                    T_command = safety.command(T_request, period_s)
+                    drive.set_torque(T_command)
+                    row = [k, f"{t:.4f}", _num(t_sync - deadline), _num(latency), _num(compute)]
+                    if fb is not None:
+                        row += [_num(fb.omega_1), _num(fb.phi_1), _num(fb.torque), _num(fb.current),
+                                fb.statusword, fb.state]
+                        values = tuple(controller.log_values()) if extra else ()
+                    else:
+                        row += ["", "", "", "", "", ""]
+                        values = ("",) * len(extra)
+                    writer.writerow(row + [_num(T_request), _num(T_command), int(fb is not None), event]
+                                    + [_num(v) if isinstance(v, float) else v for v in values])
+                    result.cycles += 1
+                    k += 1
+                    late_by = time.monotonic() - (t0 + k * period_s)
+                    if late_by > period_s:
+                        skipped = int(late_by // period_s)
+                        result.skipped_cycles += skipped
+                        k += skipped
+            except SafetyStop as stop:
+                result.stop = safety.stop(stop.report.get("reason", "safety"), stop.report.get("detail", str(stop)),
+                                          stop.report.get("cycle"))
+            except (can.CanError, OSError) as exc:
+                result.stop = safety.stop("bus error", f"{type(exc).__name__}: {exc}", k)
+            except KeyboardInterrupt:
+                result.interrupted = True
+                result.stop = safety.stop("interrupted", "Ctrl-C / SIGTERM", k)
+            else:
+                safety.stop("end of run", f"{duration_s:g} s done", k)
+        finally:
+            if result.stop is None and safety.report is None:
+                safety.stop("error", "unexpected exception in the loop", k)   # then the exception propagates
+            report = result.stop or safety.report
+            writer.writerow([k, "", "", "", "", "", "", "", "", "", drive.state, "", "0", "", "stop: "
+                             f"{report['reason']}: {report['detail']}"] + [""] * len(extra))
+    return result
