@@ -15,6 +15,12 @@ torque as a fifth state that the model holds constant (a random walk for the fil
     tau_pc T_el' = T_ref - T_el
     T_fric'      = 0  (+ white noise of intensity friction_rate_std^2 in the filter design)
 
+With the motor current measured, a sixth state is added: the converter's torque error T_conv, a
+random walk entering the lag as tau_pc T_el' = T_ref + T_conv - T_el. A real converter does not deliver
+exactly T_ref; from omega_1 alone that error is indistinguishable from friction at steady state (so it is
+left out of the omega_1-only design and held at its last value when a current sample is missing), but the
+measured current separates the two.
+
 Apart from the Stribeck law at the bit the plant is linear, so putting the whole friction torque into the
 disturbance state is exact: there is nothing left for a linearised load damping k_F to describe, and a
 k_F would tie the observer to one rock (the rock is what the adaptive algorithm is trying to find).
@@ -43,13 +49,17 @@ from .linear_model import PLANT_STATES, plant_matrices
 
 OBSERVER_STATES = PLANT_STATES + ("T_fric",)
 _OMEGA_1, _T_EL = OBSERVER_STATES.index("omega_1"), OBSERVER_STATES.index("T_el")
+_T_CONV = len(OBSERVER_STATES)  # index of the converter torque error in the internal state
+N = len(OBSERVER_STATES) + 1
 
 # Default random-walk intensities of the model's unknown torques [Nm/sqrt(s)]. The friction one sets the
-# filter's speed: with 0.01 rad/s encoder noise it follows a 7.45 Nm layer step to within 1 Nm in about
-# 0.2 s on both plant sets (measured, docs/observer.md); the converter one allows for an imperfect
-# current loop / torque constant.
+# filter's speed against its noise: with 0.01 rad/s encoder noise a 7.45 Nm layer step is followed to
+# within 0.75 Nm in 0.06 s (paper plant) / 0.27 s (lightly damped), with 0.44 / 0.79 Nm noise on the
+# estimate (measured, docs/observer.md). The converter ones allow for an imperfect current loop and a
+# persistent converter torque error (gain or offset); they matter only with the current measured.
 DEFAULT_FRICTION_RATE_STD = 5.0
-DEFAULT_CONVERTER_TORQUE_STD = 1.0
+DEFAULT_CONVERTER_TORQUE_STD = 0.1
+DEFAULT_CONVERTER_OFFSET_RATE_STD = 0.2
 
 
 @dataclass(frozen=True)
@@ -63,6 +73,7 @@ class Estimate:
     T_fric: float
     T_12: float
     alpha_2: float
+    T_conv: float = 0.0  # converter torque error [Nm]: T_el settles at T_ref + T_conv (0 without current)
 
     def state_vector(self) -> np.ndarray:
         """[omega_1, omega_2, delta_phi, T_el] in ``bench.linear_model.PLANT_STATES`` order."""
@@ -73,12 +84,14 @@ class Estimate:
 
 
 def observer_model(plant):
-    """Continuous-time (A, b) of the 5-state observer model; b is the input vector of T_ref."""
+    """Continuous-time (A, b) of the internal 6-state model [OBSERVER_STATES..., T_conv]; b is the input
+    vector of T_ref. T_fric and T_conv are held constant by the model."""
     A_s, b_s, e_s, _ = plant_matrices(plant, load_damping=0.0)
-    A = np.zeros((5, 5))
+    A = np.zeros((N, N))
     A[:4, :4] = A_s
     A[:4, 4] = e_s  # T_fric acts like the bit disturbance torque T_dist
-    b = np.append(b_s, 0.0)
+    A[:4, _T_CONV] = b_s  # the converter error adds to the command
+    b = np.append(b_s, [0.0, 0.0])
     return A, b
 
 
@@ -93,9 +106,9 @@ def discretise_zoh(A, b, Ts: float):
 
 
 def measurement_matrix(with_current: bool) -> np.ndarray:
-    """Rows measuring omega_1 and, with the current, T_el."""
+    """Rows measuring omega_1 and, with the current, T_el (over the internal 6-state vector)."""
     rows = [_OMEGA_1, _T_EL] if with_current else [_OMEGA_1]
-    C = np.zeros((len(rows), len(OBSERVER_STATES)))
+    C = np.zeros((len(rows), N))
     C[np.arange(len(rows)), rows] = 1.0
     return C
 
@@ -144,7 +157,7 @@ class Observer:
     def __init__(self, plant, Ts: float, A_d, b_d, gains: dict, posterior_covariance: dict | None = None):
         self.plant = plant
         self.Ts = Ts
-        self.A_d, self.b_d = A_d, b_d
+        self.A_d, self.b_d = A_d, b_d  # internal 6-state model [OBSERVER_STATES..., T_conv]
         self.gains = gains  # {False: L for omega_1 only, True: L for omega_1 and T_el} (True optional)
         self.posterior_covariance = posterior_covariance or {}
         self.reset()
@@ -154,6 +167,7 @@ class Observer:
                current_noise_std: float | None = None,
                friction_rate_std: float = DEFAULT_FRICTION_RATE_STD,
                converter_torque_std: float = DEFAULT_CONVERTER_TORQUE_STD,
+               converter_offset_rate_std: float = DEFAULT_CONVERTER_OFFSET_RATE_STD,
                poles=None) -> "Observer":
         """Design from the plant parameters at the controller period ``Ts`` [s] (default plant.tau_pc).
 
@@ -163,27 +177,35 @@ class Observer:
         ``converter_torque_std`` [Nm/sqrt(s)] are the random-walk intensities of T_fric and of the
         converter torque error: larger friction_rate_std = faster but noisier friction estimate.
 
-        Pole placement: ``poles`` = five continuous-time error eigenvalues [1/s]; the noise arguments are
-        then not used.
+        ``converter_offset_rate_std`` [Nm/sqrt(s)]: random-walk intensity of the converter's persistent
+        torque error T_conv, estimated only with the current measured.
+
+        Pole placement: ``poles`` = five continuous-time error eigenvalues [1/s] of the omega_1-only
+        observer; the noise arguments are then not used and current samples are not accepted.
         """
         Ts = _positive(plant.tau_pc if Ts is None else Ts, "Ts")
         A_d, b_d = discretise_zoh(*observer_model(plant), Ts)
         if poles is not None:
             if len(poles) != len(OBSERVER_STATES):
                 raise ScenarioError(f"observer: need {len(OBSERVER_STATES)} poles, got {len(poles)}")
-            gains = {False: placed_gain(A_d, measurement_matrix(False), poles, Ts),
-                     True: placed_gain(A_d, measurement_matrix(True), poles, Ts)}
-            return cls(plant, Ts, A_d, b_d, gains)
+            n = len(OBSERVER_STATES)
+            L = placed_gain(A_d[:n, :n], measurement_matrix(False)[:, :n], poles, Ts)
+            return cls(plant, Ts, A_d, b_d, {False: np.vstack([L, np.zeros((1, 1))])})
 
         if omega_noise_std is None:
             raise ScenarioError("observer: omega_noise_std is required for the Kalman design (or give poles=)")
         omega_var = _positive(omega_noise_std, "omega_noise_std") ** 2
         # Random walks sampled at Ts: the increments per period have variance intensity^2 * Ts.
-        Q = np.zeros((5, 5))
+        Q = np.zeros((N, N))
         Q[_T_EL, _T_EL] = _positive(converter_torque_std, "converter_torque_std", allow_zero=True) ** 2 * Ts
         Q[4, 4] = _positive(friction_rate_std, "friction_rate_std") ** 2 * Ts
+        Q[_T_CONV, _T_CONV] = _positive(converter_offset_rate_std, "converter_offset_rate_std") ** 2 * Ts
         gains, covariance = {}, {}
-        gains[False], covariance[False] = kalman_gain(A_d, measurement_matrix(False), Q, np.array([[omega_var]]))
+        # omega_1 only: T_conv is not detectable (at steady state it looks like friction), so it is left out
+        # of this design: its gain row is zero and it keeps its last value.
+        n = len(OBSERVER_STATES)
+        L, P = kalman_gain(A_d[:n, :n], measurement_matrix(False)[:, :n], Q[:n, :n], np.array([[omega_var]]))
+        gains[False], covariance[False] = np.vstack([L, np.zeros((1, 1))]), P
         if current_noise_std is not None:
             R = np.diag([omega_var, _positive(current_noise_std, "current_noise_std") ** 2])
             gains[True], covariance[True] = kalman_gain(A_d, measurement_matrix(True), Q, R)
@@ -192,27 +214,28 @@ class Observer:
         return observer
 
     def _check_stable(self):
-        for with_current, L in self.gains.items():
-            C = measurement_matrix(with_current)
-            radius = max(abs(np.linalg.eigvals((np.eye(5) - L @ C) @ self.A_d)))
+        for with_current in self.gains:
+            radius = max(abs(self.error_eigenvalues(with_current)))
             if not radius < 1.0:
                 raise ScenarioError(f"observer: error dynamics unstable (spectral radius {radius:.6g})")
 
     def error_eigenvalues(self, with_current: bool = False) -> np.ndarray:
-        """Discrete eigenvalues of the estimation error e_k = (I - L C) A_d e_{k-1}."""
-        L = self.gains[with_current]
-        return np.linalg.eigvals((np.eye(5) - L @ measurement_matrix(with_current)) @ self.A_d)
+        """Discrete eigenvalues of the estimation error e_k = (I - L C) A_d e_{k-1} (5 without current: the
+        held T_conv is a known input there; 6 with)."""
+        n = N if with_current else len(OBSERVER_STATES)
+        L, C = self.gains[with_current][:n], measurement_matrix(with_current)[:, :n]
+        return np.linalg.eigvals((np.eye(n) - L @ C) @ self.A_d[:n, :n])
 
     def steady_state_std(self, with_current: bool = False) -> dict:
         """Design standard deviation of each state's estimation error (Kalman design only)."""
         P = self.posterior_covariance[with_current]
-        return dict(zip(OBSERVER_STATES, np.sqrt(np.clip(np.diag(P), 0.0, None))))
+        return dict(zip(OBSERVER_STATES + ("T_conv",), np.sqrt(np.clip(np.diag(P), 0.0, None))))
 
     def reset(self, omega_1: float = 0.0, omega_2: float | None = None, delta_phi: float = 0.0,
-              T_el: float = 0.0, T_fric: float = 0.0):
+              T_el: float = 0.0, T_fric: float = 0.0, T_conv: float = 0.0):
         """Set the prior for the first sample; omega_2 defaults to omega_1."""
         omega_2 = omega_1 if omega_2 is None else omega_2
-        self._x = np.array([omega_1, omega_2, delta_phi, T_el, T_fric], dtype=float)
+        self._x = np.array([omega_1, omega_2, delta_phi, T_el, T_fric, T_conv], dtype=float)
         self._started = False
 
     def update(self, omega_1_measured: float, T_ref_applied: float | None,
@@ -228,7 +251,7 @@ class Observer:
         with_current = T_el_measured is not None
         if with_current and True not in self.gains:
             raise ScenarioError("observer: T_el_measured given, but the observer was designed without "
-                                "current measurement (pass current_noise_std to Observer.design)")
+                                "current measurement (pass current_noise_std to the Kalman design)")
         if self._started:
             if T_ref_applied is None or not math.isfinite(T_ref_applied):
                 raise SimulationError(f"observer: T_ref_applied must be a finite torque, got {T_ref_applied!r}")
@@ -243,12 +266,12 @@ class Observer:
 
     def estimate(self) -> Estimate:
         """The current estimate, with shaft torque and bit acceleration from the model."""
-        omega_1, omega_2, delta_phi, T_el, T_fric = (float(v) for v in self._x)
+        omega_1, omega_2, delta_phi, T_el, T_fric, T_conv = (float(v) for v in self._x)
         T_12 = self.plant.c_12 * delta_phi + self.plant.d_12 * (omega_1 - omega_2)
         return Estimate(omega_1=omega_1, omega_2=omega_2, delta_phi=delta_phi, T_el=T_el, T_fric=T_fric,
-                        T_12=T_12, alpha_2=(T_12 - T_fric) / self.plant.J_L)
+                        T_12=T_12, alpha_2=(T_12 - T_fric) / self.plant.J_L, T_conv=T_conv)
 
     @property
     def x(self) -> np.ndarray:
-        """Copy of the state estimate in OBSERVER_STATES order."""
+        """Copy of the internal state estimate: OBSERVER_STATES, then T_conv."""
         return self._x.copy()
