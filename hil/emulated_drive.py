@@ -174,17 +174,16 @@ class EmulatedDrive:
             self.plant.set_rock(rock)
 
     def _latch_commands(self):
+        rpdo = self.node.rpdo[1]
+        controlword = rpdo[0x6040].raw
+        self.state = next_state(self.state, controlword, self._previous_cw, self.fault_reason is not None)
+        self._previous_cw = controlword
         if self._fault_pending is not None and self.fault_reason is None:
             self.fault_reason, code = self._fault_pending
-            self.state = "FAULT REACTION ACTIVE"
+            self.state = "FAULT REACTION ACTIVE"      # torque off now, FAULT at the next SYNC
             self.node.sdo[0x603F].raw = code
             self.node.emcy.send(code, register=0x01)
         self._fault_pending = None
-        rpdo = self.node.rpdo[1]
-        controlword = rpdo[0x6040].raw
-        if self.state != "FAULT REACTION ACTIVE":
-            self.state = next_state(self.state, controlword, self._previous_cw, self.fault_reason is not None)
-        self._previous_cw = controlword
         following = self.state == "OPERATION ENABLED" and self.node.sdo[0x6060].raw == CST
         self.torque_ref = self._limit(rpdo[0x6071].raw) if following else 0.0
 

@@ -139,7 +139,7 @@ class HubThread:
         self._thread.join(2.0)
 
     def __enter__(self):
-        return self.start()
+        return self if self._thread.is_alive() else self.start()
 
     def __exit__(self, *exc):
         self.stop()

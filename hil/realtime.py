@@ -108,7 +108,14 @@ def run_loop(drive: Drive, controller, safety: Safety, *, period_s: float, durat
                     if fb is None:
                         result.missed_feedback += 1
                         event = "no feedback"
-                    safety.check(fb, k)
+                    try:
+                        safety.check(fb, k)
+                    except SafetyStop as stop:
+                        writer.writerow([k, f"{t:.4f}", _num(t_sync - deadline), "", "", "", "", "", "", "", "",
+                                         _num(T_request), "", int(fb is not None), f"trip: {stop}"]
+                                        + [""] * len(extra))
+                        result.cycles += 1
+                        raise
                     if fb is not None:
                         latency = fb.timestamp - t_sync
                         c0 = time.perf_counter()

@@ -1,0 +1,186 @@
+"""The real-time loop and the safety layer end to end against the emulated drive (virtual bus)."""
+
+import csv
+import uuid
+
+import can
+import pytest
+
+from bench.errors import DatabaseError
+from hil.bus import open_bus
+from hil.cia402 import CiA402Drive
+from hil.errors import SafetyStop
+from hil.rig import load_rig
+from hil.run import hil_run
+from hil.safety import Safety, TorqueLimiter, Watchdog
+
+RIG = load_rig("paper-rig")
+RPDO1 = 0x200 + RIG.node_id
+
+
+class Recorder(can.Listener):
+    """Every frame on the bus, in order."""
+
+    def __init__(self):
+        self.frames = []
+
+    def on_message_received(self, msg):
+        self.frames.append((msg.arbitration_id, bytes(msg.data)))
+
+
+@pytest.fixture
+def bus_cfg():
+    cfg = {"interface": "virtual", "channel": f"t-{uuid.uuid4().hex}"}
+    bus = open_bus(cfg)
+    recorder = Recorder()
+    notifier = can.Notifier(bus, [recorder])
+    yield cfg, recorder
+    notifier.stop()
+    bus.shutdown()
+
+
+def rpdos(recorder):
+    """(index in the frame list, controlword, target torque per mille) of every RPDO1 frame."""
+    return [(i, int.from_bytes(d[:2], "little"), int.from_bytes(d[2:4], "little", signed=True))
+            for i, (cid, d) in enumerate(recorder.frames) if cid == RPDO1]
+
+
+def syncs_between(recorder, start, stop):
+    return sum(1 for cid, _ in recorder.frames[start:stop] if cid == 0x80)
+
+
+def read_log(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_torque_limiter_never_exceeds_clamp_or_rate():
+    limiter = TorqueLimiter(0.8, 20.0)
+    dt = 0.01
+    requests = [8.0, -8.0, float("nan"), float("inf"), 0.3, -0.05, 1e9, -float("inf")] * 5
+    previous = 0.0
+    for r in requests:
+        out = limiter(r, dt)
+        assert abs(out) <= 0.8 and abs(out - previous) <= 20.0 * dt + 1e-12
+        previous = out
+    assert limiter(float("nan"), dt) == pytest.approx(max(0.0, previous - 0.2))   # NaN pulls toward zero
+
+
+def test_watchdog_trips_exactly_after_the_configured_missed_cycles():
+    wd = Watchdog(3)
+    assert [wd.update(g) for g in (False, False, True, False, False, False)] == [False] * 5 + [True]
+
+
+def test_safety_needs_a_rig_profile_and_a_missing_profile_is_reported():
+    with pytest.raises(DatabaseError, match="no-such-rig.*does not exist"):
+        load_rig("no-such-rig")
+    with pytest.raises(DatabaseError, match="rig profile"):
+        Safety(drive=None, rig=None)
+
+
+def test_refuses_to_start_when_drive_not_enabled(bus_cfg):
+    cfg, _ = bus_cfg
+    master = CiA402Drive(open_bus(cfg), RIG)      # never enabled: no status yet
+    try:
+        with pytest.raises(SafetyStop, match="refusing to start: drive is in UNKNOWN"):
+            Safety(master, RIG).check_ready()
+    finally:
+        master.close()
+
+
+def test_ten_times_rated_torque_never_reaches_the_bus(bus_cfg, tmp_path):
+    cfg, recorder = bus_cfg
+    # 0.25 s: at full torque the free rig passes its 60 rad/s speed limit after about 0.35 s
+    summary = hil_run(bus=cfg, duration_s=0.25, out_dir=tmp_path, plant="fmu",
+                      controller=lambda t, fb: 10 * RIG.rated_torque_Nm)
+    limit = round(1000 * RIG.max_torque_Nm / RIG.rated_torque_Nm)
+    commands = [tq for _, _, tq in rpdos(recorder)]
+    assert max(commands) == limit                # the controller did push: the clamp was reached ...
+    assert max(abs(c) for c in commands) <= limit  # ... and never passed
+    log = read_log(summary["log"])
+    assert max(float(r["torque"]) for r in log if r["torque"]) <= RIG.max_torque_Nm + 1e-3
+    assert summary["stop"] is None and summary["final"]["reason"] == "end of run"
+
+
+def test_cut_feedback_trips_watchdog_and_commands_zero_torque_within_the_cycles(bus_cfg, tmp_path):
+    cfg, recorder = bus_cfg
+    cycles = 4
+    state = {}
+
+    def controller(t, fb):
+        if t >= 0.3 and "cut" not in state:
+            state["cut"] = True
+            state["emulated"].cut_feedback()
+        return 0.05
+
+    summary = hil_run(bus=cfg, duration_s=2.0, out_dir=tmp_path, plant="fmu", controller=controller,
+                      watchdog_cycles=cycles, on_ready=lambda d, e: state.update(emulated=e))
+    assert summary["stop"]["reason"] == "watchdog"
+    assert summary["timing"]["missed_feedback"] == cycles
+    # where the cut shows on the bus: the first SYNC of the run not answered by a TPDO1
+    frames = recorder.frames
+    sync_at = [i for i, (cid, _) in enumerate(frames) if cid == 0x80]
+    cut_at = next(a for a, b in zip(sync_at, sync_at[1:])
+                  if a > rpdos(recorder)[0][0] and not any(cid == 0x181 for cid, _ in frames[a:b]))
+    after = [(i, cw, tq) for i, cw, tq in rpdos(recorder) if i > cut_at]
+    first_zero = next(i for i, cw, tq in after if tq == 0)
+    assert syncs_between(recorder, cut_at, first_zero) <= cycles + 1
+    assert all(tq == 0 for i, cw, tq in after if i >= first_zero)      # and it stays zero
+    assert any(cw == 0x0002 for i, cw, tq in after)                       # quick stop was commanded
+    log = read_log(summary["log"])
+    assert sum(r["feedback"] == "0" for r in log) == cycles
+    assert log[-2]["event"].startswith("trip: watchdog") and log[-1]["event"].startswith("stop: watchdog")
+
+
+def test_drive_fault_ends_in_quick_stop_with_log_intact(bus_cfg, tmp_path):
+    cfg, recorder = bus_cfg
+    state = {}
+
+    def controller(t, fb):
+        if t >= 0.3 and "faulted" not in state:
+            state["faulted"] = t
+            state["emulated"].inject_fault("test over-temperature", code=0x4310)
+        return 0.05
+
+    summary = hil_run(bus=cfg, duration_s=2.0, out_dir=tmp_path, plant="fmu", controller=controller,
+                      on_ready=lambda d, e: state.update(emulated=e))
+    assert summary["stop"]["reason"] in ("drive fault", "drive state")
+    assert "FAULT" in summary["stop"]["detail"] or "0x4310" in summary["stop"]["detail"]
+    assert state["emulated"].torque_ref == 0.0 and state["emulated"].state == "FAULT"
+    log = read_log(summary["log"])
+    cycles = [int(r["cycle"]) for r in log[:-1]]
+    assert cycles == list(range(len(cycles))) and summary["timing"]["cycles"] == len(cycles)
+    assert float(log[-2]["t_s"]) >= 0.3 and log[-1]["event"].startswith("stop: drive")
+
+
+def test_ctrl_c_ends_in_quick_stop_then_disable_with_log_intact(bus_cfg, tmp_path):
+    cfg, recorder = bus_cfg
+    state = {}
+
+    def controller(t, fb):
+        if t >= 0.3:
+            raise KeyboardInterrupt
+        return 0.05
+
+    summary = hil_run(bus=cfg, duration_s=2.0, out_dir=tmp_path, plant="fmu", controller=controller)
+    assert summary["interrupted"] and summary["stop"]["reason"] == "interrupted"
+    controlwords = [cw for _, cw, _ in rpdos(recorder)]
+    last_enabled = max(i for i, cw in enumerate(controlwords) if cw == 0x000F)
+    after = controlwords[last_enabled + 1:]
+    assert after and after[0] == 0x0002 and 0x0000 in after      # quick stop first, then disable voltage
+    assert set(after) == {0x0002, 0x0000} and after.index(0x0000) > after.count(0x0002) - 1
+    assert summary["stop"]["drive_state_after"] == "QUICK STOP ACTIVE"
+    log = read_log(summary["log"])
+    assert log[-1]["event"] == "stop: interrupted: Ctrl-C / SIGTERM"
+    assert len(log) - 1 == summary["timing"]["cycles"] == 30   # cycles 0..29, t < 0.3 s
+
+
+def test_speed_pi_run_tracks_the_setpoint_and_reports_timing(tmp_path):
+    summary = hil_run(duration_s=2.0, out_dir=tmp_path, plant="fmu", rocks="1.2:granite",
+                      bus={"interface": "virtual", "channel": f"t-{uuid.uuid4().hex}"})
+    assert summary["stop"] is None
+    assert summary["kpis"]["mean_abs_speed_error_rad_s"] < 0.5     # 30 rad/s setpoint, granite from 1.2 s
+    tm = summary["timing"]
+    assert tm["cycles"] + tm["skipped_cycles"] == 200
+    assert tm["missed_feedback"] <= 0.05 * tm["cycles"]
+    assert tm["feedback_latency_s"]["p50"] < RIG.period_s           # median only: these hosts are noisy
