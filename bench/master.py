@@ -1,0 +1,260 @@
+"""The co-simulation master: steps the DrillString FMU through FMPy and runs the discrete controller.
+
+One readable loop (``run``): every controller period Ts the controller samples the plant (true states,
+or the observer in measured-only mode), the adaptive tracker picks the feedback vector, and the torque
+command is held over the next ``Ts / plant_step`` communication steps. Rock-layer changes are input
+changes of the FMU at the first communication point at or after the layer's start. Every signal is
+recorded into preallocated arrays (the FMU writes its outputs straight into the record row) and returned
+as a pandas DataFrame. A run that fails (FMU error status, non-finite value, speed beyond the scenario's
+``speed_limit``) stops with a ``SimulationError`` that carries the results recorded so far.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from .adaptive import FALLBACK, AdaptiveTracker
+from .controller import OpenLoop, PlainPI, StateFeedbackPI
+from .design import design_vectors, paper_vectors
+from .errors import ScenarioError, SimulationError
+from .fmu import Slave
+from .plant import load_plant
+from .rocks import NO_CONTACT, load_database
+
+# FMU outputs recorded, in record-column order (the FMU writes them straight into the record rows).
+FMU_OUTPUTS = ("omega_1", "omega_2", "delta_phi", "T_12", "T_el", "alpha_2", "T_fric", "phi_1", "phi_2", "stuck")
+FRICTION_INPUTS = ("T_C", "T_S", "omega_S", "sigma_2")
+# Signals of the controller side, one value per controller period, held between periods.
+CONTROL_SIGNALS = ("omega_ref", "T_ref", "T_fric_est", "omega_1_meas", "T_el_meas", "omega_2_est",
+                   "delta_phi_est", "T_el_est", "T_12_est", "alpha_2_est")
+_O = {name: i for i, name in enumerate(FMU_OUTPUTS)}
+
+
+@dataclass
+class SimulationResult:
+    frame: pd.DataFrame
+    scenario: object
+    plant: object
+    vectors: dict                 # name -> r (list of 5 floats) available to the controller
+    designs: dict = field(default_factory=dict)   # name -> bench.design.Design (project vectors)
+    loop_seconds: float = 0.0     # wall time of the simulation loop alone
+    fmu_guid: str = ""
+
+
+def controller_vectors(scenario, db, plant) -> tuple[dict, dict]:
+    """({name: r} the controller may use, {name: Design} of the project's design) for a scenario."""
+    c = scenario.controller
+    designs = design_vectors(db, plant, T_R=c.T_R, f_R=c.f_R, fallback_negative_damping=c.fallback_negative_damping,
+                             Ts=scenario.controller_period)
+    if c.vectors == "paper":
+        vectors = {name: list(map(float, r)) for name, r in paper_vectors(db).items()}
+        if not vectors:
+            raise ScenarioError("controller.vectors = 'paper', but no rock in the database has a paper_vector")
+        # The paper's standard vector is not printed; by the same rule as ours (design for the largest
+        # negative damping) it is the vector of the rock with the largest negative damping.
+        strongest = max(vectors, key=lambda n: db.scaled(n).negative_damping())
+        vectors[FALLBACK] = vectors[strongest]
+    else:
+        vectors = {name: list(map(float, d.r)) for name, d in designs.items()}
+    return vectors, designs
+
+
+def _make_controller(scenario, vectors, Ts):
+    c = scenario.controller
+    if c.kind in ("adaptive", "paper"):
+        return StateFeedbackPI(vectors[FALLBACK], Ts, c.torque_limit, scenario.adaptive.bumpless), FALLBACK
+    if c.kind == "fixed":
+        if c.rock not in vectors:
+            raise ScenarioError(f"controller.rock: no {c.vectors} vector for {c.rock!r} (have: {', '.join(vectors)})")
+        return StateFeedbackPI(vectors[c.rock], Ts, c.torque_limit), c.rock
+    if c.kind == "pi":
+        return PlainPI(c.kp, c.ki, Ts, c.torque_limit), None
+    return OpenLoop(c.torque), None
+
+
+def _make_observer(scenario, plant):
+    from .observer import Observer
+    n = scenario.noise
+    # designed from the stated sensor noise (a floor keeps the design well posed without noise)
+    return Observer.design(plant, Ts=scenario.controller_period, omega_noise_std=max(n.omega_1_std, 1e-3),
+                           current_noise_std=max(n.torque_std, 0.05))
+
+
+def _raw_function(lib, name, *argtypes):
+    """The FMU's C function with plain argument types, so the loop can pass raw addresses."""
+    address = ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
+    return ctypes.CFUNCTYPE(ctypes.c_int, *argtypes)(address)
+
+
+def run(scenario, db=None, plant=None, progress: bool | None = None) -> SimulationResult:
+    """Simulate ``scenario``; returns the results or raises ``SimulationError`` with ``.partial`` set."""
+    db = db or load_database()
+    plant = plant or load_plant(scenario.plant)
+    Ts, h = scenario.controller_period, scenario.plant_step
+    n_sub = int(round(Ts / h))
+    n_ticks = int(math.ceil(scenario.duration / Ts - 1e-9))
+    n_rows = n_ticks * n_sub + 1
+    vectors, designs = controller_vectors(scenario, db, plant)
+    controller, active = _make_controller(scenario, vectors, Ts)
+    rocks_scaled = {name: db.scaled(name) for name in db.names()}
+    a = scenario.adaptive
+    tracker = AdaptiveTracker(rocks_scaled, a.tolerance, a.confirm_time, a.hold_time, a.min_bit_speed) \
+        if scenario.controller.kind in ("adaptive", "paper") else None
+    observer = _make_observer(scenario, plant) if scenario.estimation == "measured-only" else None
+    J_L = plant.J_L
+    rock_names = ["none", *db.names(), FALLBACK]
+    rock_code = {name: i for i, name in enumerate(rock_names)}
+    vector_names = list(vectors)
+    vector_code = {name: i for i, name in enumerate(vector_names)}
+
+    # Inputs known in advance: setpoint per tick, friction changes per communication step, sensor noise.
+    tick_times = np.arange(n_ticks) * Ts
+    omega_ref = np.array([scenario.omega_ref(t) for t in tick_times])
+    layer_at_step = {}
+    for layer in scenario.formation:
+        step = int(math.ceil(layer.start / h - 1e-9))
+        rock = NO_CONTACT if layer.rock == "none" else rocks_scaled[layer.rock]
+        layer_at_step[step] = tuple(rock.as_inputs()[k] for k in FRICTION_INPUTS)
+    rng = np.random.default_rng(scenario.noise.seed)
+    noise_omega = rng.standard_normal(n_ticks) * scenario.noise.omega_1_std
+    noise_torque = rng.standard_normal(n_ticks) * scenario.noise.torque_std
+
+    # Preallocated records: FMU outputs per communication point, controller signals per tick.
+    rec = np.full((n_rows, len(FMU_OUTPUTS)), np.nan)
+    ctl = np.full((n_ticks, len(CONTROL_SIGNALS)), np.nan)
+    ident = np.zeros(n_ticks, dtype=np.int16)
+    active_vector = np.full(n_ticks, -1, dtype=np.int16)
+
+    slave = Slave("DrillString", parameters=plant.as_parameters())
+    lib, component = slave._lib, slave._component
+    vr_out = (ctypes.c_uint * len(FMU_OUTPUTS))(*slave.value_references(FMU_OUTPUTS))
+    vr_ref = (ctypes.c_uint * 1)(*slave.value_references(["T_ref"]))
+    vr_fric = (ctypes.c_uint * 4)(*slave.value_references(FRICTION_INPUTS))
+    get_real = _raw_function(lib, "fmi2GetReal", ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
+    set_real = _raw_function(lib, "fmi2SetReal", ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
+    do_step = _raw_function(lib, "fmi2DoStep", ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+    t_ref_buf = (ctypes.c_double * 1)()
+    fric_buf = (ctypes.c_double * 4)()
+    rec_address, row_bytes, n_out = rec.ctypes.data, rec.strides[0], len(FMU_OUTPUTS)
+    speed_limit = scenario.speed_limit
+
+    progress_bar = None
+    if progress is None or progress:
+        from tqdm import tqdm
+        # delay: only runs that take more than a moment show a bar
+        progress_bar = tqdm(total=n_ticks, unit="tick", delay=1.0 if progress is None else 0.0,
+                            desc=scenario.name, leave=False)
+    chunk = max(1, n_ticks // 100)
+
+    def frame_until(n_rows_done: int, n_ticks_done: int) -> pd.DataFrame:
+        return _assemble(scenario, rec[:n_rows_done], ctl, ident, active_vector, n_sub, n_ticks_done, rock_names,
+                         vector_names, vectors, h)
+
+    def fail(message, rows_done, ticks_done):
+        slave.close()
+        if progress_bar is not None:
+            progress_bar.close()
+        raise SimulationError(message, partial=frame_until(rows_done, ticks_done))
+
+    if get_real(component, vr_out, n_out, rec_address) > 1:
+        fail(f"DrillString: fmi2GetReal failed at t = 0: {'; '.join(slave.log[-2:])}", 0, 0)
+    T_ref_applied = None
+    i = 0  # record row of the current communication point
+    t0 = time.perf_counter()
+    for k in range(n_ticks):
+        t = k * Ts
+        w1, w2, dphi, T12, Tel, a2 = rec[i, :6].tolist()
+        if not (abs(w1) < speed_limit and abs(w2) < speed_limit):
+            fail(f"run diverged at t = {t:g} s: omega_1 = {w1:g}, omega_2 = {w2:g} rad/s (speed_limit "
+                 f"{speed_limit:g} rad/s; controller {scenario.controller.kind}, vector {active})", i + 1, k)
+        w1_meas = w1 + noise_omega[k]
+        Tel_meas = Tel + noise_torque[k]
+        if observer is not None:
+            est = observer.update(w1_meas, T_ref_applied, Tel_meas)
+            x_s = (est.omega_1, est.omega_2, est.delta_phi, est.T_el)
+            T_fric_est, w2_id = est.T_fric, est.omega_2
+            ctl[k, 5:] = (est.omega_2, est.delta_phi, est.T_el, est.T_12, est.alpha_2)
+        else:
+            x_s = (w1_meas, w2, dphi, Tel_meas)
+            T_fric_est, w2_id = T12 - J_L * a2, w2  # eq. (5) on the true signals
+        w_ref = omega_ref[k]
+        if tracker is not None:
+            rock = tracker.update(t, T_fric_est, w2_id)
+            if rock != active:
+                controller.switch(vectors[rock], x_s)
+                active = rock
+            ident[k] = rock_code[rock]
+        T_ref = controller.step(x_s, w_ref)
+        if not math.isfinite(T_ref):
+            fail(f"controller produced a non-finite torque command at t = {t:g} s", i + 1, k)
+        ctl[k, :5] = (w_ref, T_ref, T_fric_est, w1_meas, Tel_meas)
+        if active is not None:
+            active_vector[k] = vector_code[active]
+        t_ref_buf[0] = T_ref
+        set_real(component, vr_ref, 1, t_ref_buf)
+        T_ref_applied = T_ref
+        for j in range(n_sub):
+            step_index = i
+            if step_index in layer_at_step:
+                fric_buf[:] = layer_at_step[step_index]
+                if set_real(component, vr_fric, 4, fric_buf) > 1:
+                    fail(f"DrillString refused the friction inputs at t = {step_index * h:g} s: "
+                         f"{'; '.join(slave.log[-2:])}", i + 1, k + 1)
+            if do_step(component, step_index * h, h, 1) > 1:
+                fail(f"DrillString: fmi2DoStep failed at t = {step_index * h:g} s: {'; '.join(slave.log[-2:])}",
+                     i + 1, k + 1)
+            i += 1
+            get_real(component, vr_out, n_out, rec_address + i * row_bytes)
+        if progress_bar is not None and k % chunk == 0:
+            progress_bar.update(chunk)
+    loop_seconds = time.perf_counter() - t0
+    if progress_bar is not None:
+        progress_bar.close()
+    final = rec[-1]
+    if not np.all(np.isfinite(final)) or max(abs(final[_O["omega_1"]]), abs(final[_O["omega_2"]])) >= speed_limit:
+        fail(f"run diverged by the end (t = {scenario.duration:g} s): final speeds {final[0]:g}, {final[1]:g} rad/s",
+             n_rows, n_ticks)
+    guid = slave.model.description.guid
+    slave.close()
+    return SimulationResult(frame=frame_until(n_rows, n_ticks), scenario=scenario, plant=plant, vectors=vectors,
+                            designs=designs, loop_seconds=loop_seconds, fmu_guid=guid)
+
+
+def _assemble(scenario, rec, ctl, ident, active_vector, n_sub, n_ticks, rock_names, vector_names, vectors, h):
+    """DataFrame of everything recorded, controller signals held over their period."""
+    n = rec.shape[0]
+    times = np.arange(n) * h
+    tick_of_row = np.minimum(np.arange(n) // n_sub, max(n_ticks - 1, 0))
+    data = {"time": times}
+    for j, name in enumerate(FMU_OUTPUTS):
+        data[name] = rec[:, j]
+    if n_ticks == 0:
+        for name in CONTROL_SIGNALS:
+            data[name] = np.full(n, np.nan)
+        ids, vec_idx = np.zeros(n, dtype=int), np.full(n, -1)
+    else:
+        for j, name in enumerate(CONTROL_SIGNALS):
+            data[name] = ctl[tick_of_row, j]
+        ids, vec_idx = ident[tick_of_row], active_vector[tick_of_row]
+    # the rock whose friction acts on the bit during the step that ends at this row
+    starts = [layer.start for layer in scenario.formation]
+    layer_steps = np.ceil(np.array(starts) / h - 1e-9)
+    layer_idx = np.searchsorted(layer_steps, np.arange(n) - 1, side="right") - 1
+    true_names = np.array(["none", *[layer.rock for layer in scenario.formation]], dtype=object)
+    data["rock_true"] = pd.Categorical(true_names[layer_idx + 1], categories=rock_names)
+    if scenario.controller.kind in ("adaptive", "paper"):
+        data["rock_identified"] = pd.Categorical(np.array(rock_names, dtype=object)[ids], categories=rock_names)
+    else:
+        fixed = scenario.controller.rock if scenario.controller.kind == "fixed" else "none"
+        data["rock_identified"] = pd.Categorical([fixed] * n, categories=rock_names)
+    table = np.array([vectors[name] for name in vector_names] + [[np.nan] * 5])
+    r = table[vec_idx]  # index -1 selects the NaN row (controllers without a vector)
+    for j in range(5):
+        data[f"r_{j + 1}"] = r[:, j]
+    return pd.DataFrame(data)

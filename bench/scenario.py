@@ -1,0 +1,300 @@
+"""Scenarios: human-editable TOML files in ``data/scenarios/``, validated on load.
+
+Every error names the file and the field (``controller.rock``, ``formation[2].start``, ...).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .errors import ScenarioError
+from .paths import data_dir
+
+CONTROLLER_KINDS = ("adaptive", "fixed", "paper", "pi", "open-loop")
+ESTIMATION_MODES = ("full-state", "measured-only")
+
+
+@dataclass(frozen=True)
+class SetpointChange:
+    time: float          # s: when the change starts
+    value: float         # rad/s: the new omega_ref
+    ramp: float = 0.0    # s: duration of a linear ramp to value (0 = step)
+
+
+@dataclass(frozen=True)
+class Layer:
+    start: float         # s: the bit enters this rock layer
+    rock: str            # rock database name, or "none" for no contact
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    kind: str = "adaptive"
+    rock: str | None = None                 # fixed: which rock's vector ("fallback" allowed)
+    vectors: str = "project"                # adaptive/fixed: "project" (our design) or "paper" (Table III)
+    T_R: float = 0.02
+    f_R: float = 0.5
+    fallback_negative_damping: float | None = None
+    kp: float = 30.0                        # pi: Nm per rad/s
+    ki: float = 60.0                        # pi: Nm per rad
+    torque: float = 0.0                     # open-loop: constant T_ref [Nm]
+    torque_limit: float | None = None       # |T_ref| clamp [Nm]; None = no clamp
+
+
+@dataclass(frozen=True)
+class AdaptiveSettings:
+    tolerance: float = 3.0        # Delta_T [Nm] (simulation scale): band around each Stribeck curve
+    confirm_time: float = 0.05    # s: a new match must persist this long before its vector is taken
+    hold_time: float = 0.5        # s: the last identified rock is held this long after its match is lost
+    min_bit_speed: float = 0.5    # rad/s: below, the curves are not compared (stuck or creeping bit)
+    bumpless: bool = True         # re-initialise the integrator so T_ref is continuous at a switch
+
+
+@dataclass(frozen=True)
+class NoiseSettings:
+    omega_1_std: float = 0.0      # rad/s, white noise on the encoder speed
+    torque_std: float = 0.0       # Nm, white noise on the measured air-gap torque (current * k_t)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str = ""
+    duration: float = 50.0
+    controller_period: float = 0.01
+    plant_step: float = 0.01
+    plant: str = "paper"
+    omega_ref_initial: float = 0.0
+    setpoint: tuple = ()
+    formation: tuple = ()
+    controller: ControllerSettings = field(default_factory=ControllerSettings)
+    adaptive: AdaptiveSettings = field(default_factory=AdaptiveSettings)
+    estimation: str = "full-state"
+    noise: NoiseSettings = field(default_factory=NoiseSettings)
+    speed_limit: float = 200.0    # rad/s: |omega| beyond this is a diverging run
+    source: str = ""
+
+    def omega_ref(self, t: float) -> float:
+        """Setpoint [rad/s] at time t: steps and linear ramps applied in order."""
+        value = self.omega_ref_initial
+        for change in self.setpoint:
+            if t < change.time:
+                break
+            if change.ramp > 0 and t < change.time + change.ramp:
+                return value + (change.value - value) * (t - change.time) / change.ramp
+            value = change.value
+        return value
+
+    def rock_at(self, t: float) -> str:
+        """Rock layer the bit is in at time t ("none" before the first layer)."""
+        rock = "none"
+        for layer in self.formation:
+            if t >= layer.start:
+                rock = layer.rock
+        return rock
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def replace(self, **changes) -> "Scenario":
+        from dataclasses import replace as _replace
+        return _replace(self, **changes)
+
+
+def _where(source, name):
+    return f"scenario {source}: field {name!r}"
+
+
+def _num(doc, key, default, source, prefix="", positive=False, non_negative=False, allow_none=False):
+    name = prefix + key
+    if key not in doc:
+        return default
+    value = doc[key]
+    if allow_none and value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{_where(source, name)} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ScenarioError(f"{_where(source, name)} must be finite, got {value!r}")
+    if positive and value <= 0:
+        raise ScenarioError(f"{_where(source, name)} must be > 0, got {value!r}")
+    if non_negative and value < 0:
+        raise ScenarioError(f"{_where(source, name)} must be >= 0, got {value!r}")
+    return value
+
+
+def _table(doc, key, source):
+    value = doc.get(key, {})
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{_where(source, key)} must be a table")
+    return value
+
+
+def _check_keys(doc, allowed, source, prefix=""):
+    unknown = sorted(set(doc) - set(allowed))
+    if unknown:
+        raise ScenarioError(f"{_where(source, prefix + unknown[0])} is not a known field "
+                            f"(known: {', '.join(sorted(allowed))})")
+
+
+def parse_scenario(doc: dict, name: str = "scenario", source: str = "<dict>", rock_names=None,
+                   plant_names=None) -> Scenario:
+    """Validate a scenario document; ``rock_names``/``plant_names`` (if given) check the references."""
+    top = ("name", "description", "duration", "controller_period", "plant_step", "plant", "setpoint",
+           "formation", "controller", "adaptive", "estimation", "noise", "speed_limit")
+    _check_keys(doc, top, source)
+    duration = _num(doc, "duration", 50.0, source, positive=True)
+    period = _num(doc, "controller_period", 0.01, source, positive=True)
+    plant_step = _num(doc, "plant_step", period, source, positive=True)
+    ratio = period / plant_step
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ScenarioError(f"{_where(source, 'plant_step')} ({plant_step:g} s) must divide "
+                            f"controller_period ({period:g} s) a whole number of times")
+    plant = doc.get("plant", "paper")
+    if not isinstance(plant, str):
+        raise ScenarioError(f"{_where(source, 'plant')} must be the name of a plant parameter set")
+    if plant_names is not None and plant not in plant_names:
+        raise ScenarioError(f"{_where(source, 'plant')}: unknown plant {plant!r} (known: {', '.join(plant_names)})")
+
+    sp = _table(doc, "setpoint", source)
+    _check_keys(sp, ("initial", "change"), source, "setpoint.")
+    initial = _num(sp, "initial", 0.0, source, "setpoint.")
+    changes = []
+    raw_changes = sp.get("change", [])
+    if not isinstance(raw_changes, list):
+        raise ScenarioError(f"{_where(source, 'setpoint.change')} must be an array of tables [[setpoint.change]]")
+    for i, ch in enumerate(raw_changes):
+        p = f"setpoint.change[{i}]."
+        if not isinstance(ch, dict):
+            raise ScenarioError(f"{_where(source, p[:-1])} must be a table")
+        _check_keys(ch, ("time", "value", "ramp"), source, p)
+        for req in ("time", "value"):
+            if req not in ch:
+                raise ScenarioError(f"{_where(source, p + req)} is missing")
+        changes.append(SetpointChange(time=_num(ch, "time", 0, source, p, non_negative=True),
+                                      value=_num(ch, "value", 0, source, p),
+                                      ramp=_num(ch, "ramp", 0.0, source, p, non_negative=True)))
+    for i in range(1, len(changes)):
+        if changes[i].time < changes[i - 1].time + changes[i - 1].ramp:
+            raise ScenarioError(f"{_where(source, f'setpoint.change[{i}].time')} must not be before the end of "
+                                "the previous change")
+
+    layers = []
+    raw_layers = doc.get("formation", [])
+    if not isinstance(raw_layers, list):
+        raise ScenarioError(f"{_where(source, 'formation')} must be an array of tables [[formation]]")
+    for i, layer in enumerate(raw_layers):
+        p = f"formation[{i}]."
+        if not isinstance(layer, dict):
+            raise ScenarioError(f"{_where(source, p[:-1])} must be a table")
+        _check_keys(layer, ("start", "rock"), source, p)
+        if "start" not in layer or "rock" not in layer:
+            raise ScenarioError(f"{_where(source, p + ('start' if 'start' not in layer else 'rock'))} is missing")
+        rock = layer["rock"]
+        if not isinstance(rock, str):
+            raise ScenarioError(f"{_where(source, p + 'rock')} must be a rock name")
+        if rock_names is not None and rock != "none" and rock not in rock_names:
+            raise ScenarioError(f"{_where(source, p + 'rock')}: unknown rock {rock!r} "
+                                f"(known: {', '.join(rock_names)}, or 'none')")
+        start = _num(layer, "start", 0, source, p, non_negative=True)
+        if layers and start <= layers[-1].start:
+            raise ScenarioError(f"{_where(source, p + 'start')} must be later than the previous layer's start")
+        if start >= duration:
+            raise ScenarioError(f"{_where(source, p + 'start')} ({start:g} s) is not before the end of the "
+                                f"run ({duration:g} s)")
+        layers.append(Layer(start=start, rock=rock))
+
+    c = _table(doc, "controller", source)
+    _check_keys(c, ControllerSettings.__dataclass_fields__, source, "controller.")
+    kind = c.get("kind", "adaptive")
+    if kind not in CONTROLLER_KINDS:
+        raise ScenarioError(f"{_where(source, 'controller.kind')}: {kind!r} is not one of {', '.join(CONTROLLER_KINDS)}")
+    vectors = c.get("vectors", "paper" if kind == "paper" else "project")
+    if vectors not in ("project", "paper"):
+        raise ScenarioError(f"{_where(source, 'controller.vectors')} must be 'project' or 'paper'")
+    rock = c.get("rock")
+    if kind == "fixed":
+        if not isinstance(rock, str):
+            raise ScenarioError(f"{_where(source, 'controller.rock')} is needed for a fixed vector (a rock name or "
+                                "'fallback')")
+        if rock_names is not None and rock != "fallback" and rock not in rock_names:
+            raise ScenarioError(f"{_where(source, 'controller.rock')}: unknown rock {rock!r}")
+    controller = ControllerSettings(
+        kind=kind, rock=rock, vectors=vectors,
+        T_R=_num(c, "T_R", 0.02, source, "controller.", positive=True),
+        f_R=_num(c, "f_R", 0.5, source, "controller.", positive=True),
+        fallback_negative_damping=_num(c, "fallback_negative_damping", None, source, "controller.",
+                                       non_negative=True),
+        kp=_num(c, "kp", 30.0, source, "controller.", non_negative=True),
+        ki=_num(c, "ki", 60.0, source, "controller.", non_negative=True),
+        torque=_num(c, "torque", 0.0, source, "controller."),
+        torque_limit=_num(c, "torque_limit", None, source, "controller.", positive=True),
+    )
+
+    a = _table(doc, "adaptive", source)
+    _check_keys(a, AdaptiveSettings.__dataclass_fields__, source, "adaptive.")
+    bumpless = a.get("bumpless", True)
+    if not isinstance(bumpless, bool):
+        raise ScenarioError(f"{_where(source, 'adaptive.bumpless')} must be true or false")
+    adaptive = AdaptiveSettings(
+        tolerance=_num(a, "tolerance", 3.0, source, "adaptive.", positive=True),
+        confirm_time=_num(a, "confirm_time", 0.05, source, "adaptive.", non_negative=True),
+        hold_time=_num(a, "hold_time", 0.5, source, "adaptive.", non_negative=True),
+        min_bit_speed=_num(a, "min_bit_speed", 0.5, source, "adaptive.", non_negative=True),
+        bumpless=bumpless)
+
+    estimation = doc.get("estimation", "full-state")
+    if estimation not in ESTIMATION_MODES:
+        raise ScenarioError(f"{_where(source, 'estimation')}: {estimation!r} is not one of "
+                            f"{', '.join(ESTIMATION_MODES)}")
+    n = _table(doc, "noise", source)
+    _check_keys(n, NoiseSettings.__dataclass_fields__, source, "noise.")
+    seed = n.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ScenarioError(f"{_where(source, 'noise.seed')} must be an integer")
+    noise = NoiseSettings(omega_1_std=_num(n, "omega_1_std", 0.0, source, "noise.", non_negative=True),
+                          torque_std=_num(n, "torque_std", 0.0, source, "noise.", non_negative=True), seed=seed)
+    desc = doc.get("description", "")
+    if not isinstance(desc, str):
+        raise ScenarioError(f"{_where(source, 'description')} must be a string")
+    return Scenario(name=str(doc.get("name", name)), description=desc, duration=duration,
+                    controller_period=period, plant_step=plant_step, plant=plant, omega_ref_initial=initial,
+                    setpoint=tuple(changes), formation=tuple(layers), controller=controller, adaptive=adaptive,
+                    estimation=estimation, noise=noise,
+                    speed_limit=_num(doc, "speed_limit", 200.0, source, positive=True), source=source)
+
+
+def scenario_path(name_or_path: str | Path) -> Path:
+    """A scenario by name (``data/scenarios/NAME.toml``) or by path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    return data_dir() / "scenarios" / f"{name_or_path}.toml"
+
+
+def available_scenarios() -> list:
+    return sorted(p.stem for p in (data_dir() / "scenarios").glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path, check_references: bool = True) -> Scenario:
+    path = scenario_path(name_or_path)
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario {name_or_path!r} not found ({path}; available: "
+                            f"{', '.join(available_scenarios())})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario {path} is not valid TOML: {exc}") from None
+    rock_names = plant_names = None
+    if check_references:
+        from .plant import load_plants
+        from .rocks import load_database
+        rock_names = load_database().names()
+        plant_names = list(load_plants())
+    return parse_scenario(doc, name=path.stem, source=str(path), rock_names=rock_names, plant_names=plant_names)
