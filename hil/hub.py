@@ -10,6 +10,7 @@ client on the same channel (no echo to the sender, like a CAN controller without
 from __future__ import annotations
 
 import asyncio
+import signal
 import threading
 import time
 
@@ -155,7 +156,12 @@ def configure_parser(parser):
                         help=f"TCP port on 127.0.0.1 (default {DEFAULT_HUB_PORT})")
 
 
+def _interrupt(*_):
+    raise KeyboardInterrupt
+
+
 def run(args) -> int:
+    signal.signal(signal.SIGTERM, _interrupt)     # `kill` stops it like Ctrl-C
     hub = Hub("127.0.0.1", args.port)
 
     async def main():
