@@ -51,6 +51,7 @@ class CiA402Drive(Drive):
         self._fresh = False
         self._cycle = 0
         self._emergency = None
+        self._mode_display = None
         self._max_torque_per_mille = int(1000 * rig.max_torque_Nm / rig.rated_torque_Nm)
         self._controlword = State402.CW_DISABLE_VOLTAGE
         self.node.tpdo[1].add_callback(self._on_tpdo1)
