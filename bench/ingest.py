@@ -150,18 +150,20 @@ def read_run(csv_path: str | Path) -> Run:
 class PlateauSettings:
     """How steady a window must be to count as a plateau.
 
-    A sample is steady when the speed, smoothed over ``smooth_s``, stays within
-    max(rel_tol * |omega|, abs_tol_rad_s) over a centred window of ``window_s``; runs of steady samples
+    A sample is steady when the speed, smoothed over ``smooth_s`` (long enough to average out encoder
+    quantisation at the slowest plateaus), stays within max(rel_tol * |omega|, abs_tol_rad_s) over a
+    centred window of ``window_s``, so every raw sample within (smooth_s + window_s) / 2 of it is on
+    the plateau; runs of steady samples
     longer than ``min_duration_s`` (after dropping ``trim_s`` at both ends) are plateaus, unless their
     mean speed is below ``omega_min_rad_s`` (a stuck bit is not a point of the kinetic friction curve).
     """
 
-    smooth_s: float = 0.05
-    window_s: float = 0.2
+    smooth_s: float = 0.2
+    window_s: float = 0.3
     rel_tol: float = 0.03
     abs_tol_rad_s: float = 2e-3
-    min_duration_s: float = 0.5
-    trim_s: float = 0.1
+    min_duration_s: float = 0.4
+    trim_s: float = 0.0
     omega_min_rad_s: float = 5e-3
 
 
@@ -332,9 +334,10 @@ def fit_stribeck(omega, torque, min_points: int = 6, below: float = 1 / math.sqr
                  what: str = "run") -> StribeckFit:
     """Robust least-squares fit of eq. (3) to points (omega >= 0, T) on the positive branch.
 
-    Loss: Huber with a scale of 1.5 robust standard deviations of the residuals of an initial fit, so
-    ordinary points weigh as in eq. (4) and only outliers are down-weighted. Covariance: s^2 (J^T W J)^-1
-    with the Huber weights W and s^2 = sum(W r^2) / (n - 4); intervals: +- t_{0.975, n-4} sqrt(diag).
+    Loss: Huber with a scale c of 1.5 robust standard deviations of the residuals of an initial fit, so
+    ordinary points weigh as in eq. (4) and only outliers are down-weighted. Covariance (Huber's, for an
+    M-estimator): s^2 (J^T J)^-1 with s^2 = sum(psi(r)^2) / (n - 4) / m^2, psi(r) = clip(r, -c, c) and
+    m the fraction of points with |r| <= c; intervals: +- t_{0.975, n-4} sqrt(diag).
     Identifiability needs a plateau at or below ``below`` * omega_S (the steepest part of the Stribeck
     drop is at omega_S/sqrt(2)) and one at or above ``above`` * omega_S (where the drop has faded).
     """
@@ -368,13 +371,16 @@ def fit_stribeck(omega, torque, min_points: int = 6, below: float = 1 / math.sqr
     omega_S = abs(omega_S)  # eq. (3) depends on omega_S^2 only
     p = np.array([T_C, T_S, omega_S, sigma_2])
     r = residual(p)
-    z = (r / f_scale) ** 2
-    weight = np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
     J = jacobian(p)
     dof = n - N_PARAMETERS
-    s2 = float(np.sum(weight * r**2) / dof)
+    # Huber's M-estimator covariance: psi(r) = clip(r, -c, c) and the fraction of points inside c
+    psi = np.clip(r, -f_scale, f_scale)
+    inside = float(np.mean(np.abs(r) <= f_scale))
+    if inside == 0.0:
+        raise IngestError(f"{what}: the fit of eq. (3) did not converge (every point is an outlier)")
+    s2 = float(np.sum(psi**2) / dof) / inside**2
     try:
-        covariance = s2 * np.linalg.inv(J.T @ (weight[:, None] * J))
+        covariance = s2 * np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         raise IngestError(f"{what}: the parameters of eq. (3) are not identifiable from these points"
                           " (singular Jacobian)") from None
@@ -382,13 +388,23 @@ def fit_stribeck(omega, torque, min_points: int = 6, below: float = 1 / math.sqr
     if not np.all(np.isfinite(stderr)):
         raise IngestError(f"{what}: the parameters of eq. (3) are not identifiable from these points")
     half = student_t.ppf(0.975, dof) * stderr
-    _check_physical(p, omega, below, above, what)
+    problems = _unphysical(p)
+    if problems:
+        # a program that stops inside the Stribeck drop shows up as an unphysical fit (a curve still
+        # falling at the fastest plateau wants a negative sigma_2): say so
+        fastest, slowest = torque[np.argmax(omega)], torque[np.argmin(omega)]
+        if fastest <= torque.min() and slowest - fastest > 3 * np.sqrt(s2):
+            raise IngestError(f"{what}: no plateau above the Stribeck speed: the friction still falls at the"
+                              f" fastest plateau ({omega.max():.4g} rad/s); the unconstrained fit gives"
+                              f" {'; '.join(problems)}")
+        raise IngestError(f"{what}: the fit gives unphysical parameters: {'; '.join(problems)}")
+    _check_coverage(p, omega, below, above, what)
     ci95 = {k: (float(v - h), float(v + h)) for k, v, h in zip(FRICTION_FIELDS, p, half)}
     return StribeckFit(T_C=float(T_C), T_S=float(T_S), omega_S=float(omega_S), sigma_2=float(sigma_2),
                        ci95=ci95, rmse=float(np.sqrt(np.mean(r**2))), n_points=int(n), covariance=covariance)
 
 
-def _check_physical(p, omega, below, above, what):
+def _unphysical(p) -> list:
     T_C, T_S, omega_S, sigma_2 = p
     problems = []
     if T_C < 0:
@@ -397,8 +413,11 @@ def _check_physical(p, omega, below, above, what):
         problems.append(f"T_S = {T_S:.4g} Nm is below T_C = {T_C:.4g} Nm (no Stribeck drop)")
     if sigma_2 < 0:
         problems.append(f"sigma_2 = {sigma_2:.4g} Nm s/rad is negative")
-    if problems:
-        raise IngestError(f"{what}: the fit gives unphysical parameters: {'; '.join(problems)}")
+    return problems
+
+
+def _check_coverage(p, omega, below, above, what):
+    T_C, T_S, omega_S, sigma_2 = p
     if omega.min() > below * omega_S:
         raise IngestError(f"{what}: no plateau below the Stribeck speed: the slowest is {omega.min():.4g} rad/s,"
                           f" fitted omega_S = {omega_S:.4g} rad/s needs one at or below {below * omega_S:.4g} rad/s")

@@ -18,8 +18,8 @@ the time constants unchanged) with the rock's Table I friction, which is already
   quantisation of a 12-bit converter over +-10 A; motor speed from a quantised encoder angle,
   differenced over ``speed_window_s`` (the speed the drive itself controls on);
 * the speed program: plateaus at fixed multiples of the rock's omega_S (an operator would place them
-  after a pilot run), from 4 down to 0.15 omega_S, first in the positive then in the negative
-  direction, joined by linear ramps (coming down from speed avoids a breakaway at the slow plateaus).
+  after a pilot run), from 4 down to 0.15 omega_S (plus 1.5 and 3 rad/s when 4 omega_S is far below), first in the positive then in the negative
+  direction, joined by linear ramps of at most 4 rad/s^2 (coming down from speed avoids a breakaway at the slow plateaus).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from .plant import PlantParameters, load_plant
 from .rocks import NO_CONTACT, Rock, load_database
 
 K_T_NM_PER_A = 0.8 / 6.8  # the rig's DC motor: rated 0.8 Nm at 6.8 A
-DEFAULT_LEVELS = (0.15, 0.3, 0.5, 0.7, 0.9, 1.2, 1.6, 2.2, 3.0, 4.0)  # plateau speeds / omega_S
+DEFAULT_LEVELS = (0.15, 0.3, 0.5, 0.7, 0.9, 1.2, 1.6, 2.2, 3.0, 4.0)
 
 
 @dataclass(frozen=True)
@@ -45,8 +45,10 @@ class RigSettings:
 
     rate_hz: float = 1000.0
     hold_s: float = 1.5
-    ramp_s: float = 0.3
-    levels: tuple = DEFAULT_LEVELS
+    ramp_s: float = 0.3  # shortest transition between plateaus
+    max_accel_rad_s2: float = 4.0  # steepest ramp of the speed reference
+    levels: tuple = DEFAULT_LEVELS  # plateau speeds / omega_S
+    high_speeds_rad_s: tuple = (1.5, 3.0)  # added where the fastest level is slower than these
     T_rig_Nm: float = 0.010
     b_rig_Nm_s_per_rad: float = 8e-4
     current_noise_A: float = 0.03
@@ -61,13 +63,18 @@ class RigSettings:
 
 def speed_program(omega_S: float, settings: RigSettings = RigSettings()):
     """Knots (t [s], omega_ref [rad/s]) of the plateau program, to be interpolated linearly."""
+    speeds = [level * omega_S for level in settings.levels]
+    # a rock with a low omega_S still gets plateaus where its viscous friction shows
+    speeds += [w for w in settings.high_speeds_rad_s if w > 1.2 * max(speeds)]
     t, w = [0.0], [0.0]
     for sign in (1.0, -1.0):
         # fastest first: coming down from speed, the bit never has to break away at a slow plateau
-        for level in sorted(settings.levels, reverse=True):
-            t += [t[-1] + settings.ramp_s, t[-1] + settings.ramp_s + settings.hold_s]
-            w += [sign * level * omega_S] * 2
-    t.append(t[-1] + settings.ramp_s)
+        for speed in sorted(speeds, reverse=True):
+            target = sign * speed
+            ramp = max(settings.ramp_s, abs(target - w[-1]) / settings.max_accel_rad_s2)
+            t += [t[-1] + ramp, t[-1] + ramp + settings.hold_s]
+            w += [target] * 2
+    t.append(t[-1] + max(settings.ramp_s, abs(w[-1]) / settings.max_accel_rad_s2))
     w.append(0.0)
     return np.array(t), np.array(w)
 
@@ -89,6 +96,9 @@ def simulate_run(rock: Rock, program, plant: PlantParameters, settings: RigSetti
     n = int(math.floor(knots_t[-1] / h)) + 1
     time_s = np.arange(n) * h
     omega_ref = np.interp(time_s, knots_t, knots_w)
+    # acceleration feed-forward, as drives do: the integrator then only has to find the friction
+    segment = np.clip(np.searchsorted(knots_t, time_s, side="right") - 1, 0, len(knots_t) - 2)
+    alpha_ref = (np.diff(knots_w) / np.diff(knots_t))[segment]
     J = plant.J_M + plant.J_L
     # PI on the rigid rig J s omega = T: crossover w_c, integral corner at w_c / 5
     k_p = J * settings.bandwidth_rad_s
@@ -108,7 +118,7 @@ def simulate_run(rock: Rock, program, plant: PlantParameters, settings: RigSetti
             counts[k] = math.floor(phi_1 / count_rad)
             omega_meas[k] = (counts[k] - counts[max(k - m, 0)]) * count_rad / (min(k, m) * h) if k else 0.0
             error = omega_ref[k] - omega_meas[k]
-            T_ref = k_p * error + integral
+            T_ref = k_p * error + integral + J * alpha_ref[k]
             if abs(T_ref) < settings.torque_limit_Nm:
                 integral += k_i * error * h
             else:

@@ -102,8 +102,8 @@ def _split_key(key: str) -> list:
 def _rock_block(lines: list, name: str):
     """(start, end) line indices of rock ``name``'s block, or None if it has no ``[rocks.NAME]`` header.
 
-    The block runs from its header to the next header that is not a sub-table of it; comment and blank
-    lines just above that next header are left to it (they usually describe it).
+    The block runs from its header to the next header that is not a sub-table of it (or the end of the
+    file); comment and blank lines at its end are left in place (they usually describe what follows).
     """
     start = None
     for i, line in enumerate(lines):
@@ -122,7 +122,10 @@ def _rock_block(lines: list, name: str):
             return start, end
     if start is None:
         return None
-    return start, len(lines)
+    end = len(lines)
+    while end - 1 > start and (not lines[end - 1].strip() or lines[end - 1].lstrip().startswith("#")):
+        end -= 1
+    return start, end
 
 
 def updated_text(text: str, rock: Rock, force: bool = False, source: str = "database") -> str:
