@@ -26,6 +26,7 @@
 #define R(name) (inst->r[VR_##name])
 #define MAX_EVENTS_PER_SUBSTEP 8
 #define EVENT_ITERATIONS 4
+#define MAX_SUBSTEPS_PER_STEP 10000000
 
 static StribeckParameters friction_of(const Instance *inst) {
     StribeckParameters p;
@@ -240,6 +241,12 @@ int model_do_step(Instance *inst, double h) {
     if (problem) {
         LOG_ERROR(inst, "friction input refused at t = %g: %s (T_C = %g, T_S = %g, omega_S = %g, sigma_2 = %g)",
                   inst->time, problem, fp.T_C, fp.T_S, fp.omega_S, fp.sigma_2);
+        return -1;
+    }
+    if (h / R(h_max) > MAX_SUBSTEPS_PER_STEP) {
+        /* also keeps the int conversion below defined, and a tiny h_max from hanging the master */
+        LOG_ERROR(inst, "step h = %g with h_max = %g needs more than %g substeps: raise h_max", h, R(h_max),
+                  (double)MAX_SUBSTEPS_PER_STEP);
         return -1;
     }
     n = (int)ceil(h / R(h_max) - 1e-9);
