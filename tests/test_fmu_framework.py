@@ -193,6 +193,13 @@ def test_unphysical_friction_input_is_refused_at_the_step(friction, field):
             s.do_step(0.01)
 
 
+@pytest.mark.parametrize("h_max", [1e-10, 1e-300])
+def test_tiny_h_max_is_refused_instead_of_hanging(h_max):
+    with Slave("DrillString", parameters={"h_max": h_max}) as s:
+        with pytest.raises(FMUError, match="raise h_max"):
+            s.do_step(0.01)
+
+
 @pytest.mark.parametrize("parameters,field", [
     ({"T_C": 0.06, "T_S": 0.05}, "T_S"), ({"T_C": -0.01}, "T_C"), ({"omega_S": 0.0}, "omega_S"),
     ({"sigma_2": -1.0}, "sigma_2"), ({"T_S": NAN}, "T_S"),
