@@ -532,7 +532,9 @@ def _draw_curve(ax, rock_like, omega_max, color, label):
 def _save(fig, ax, png):
     ax.set_xlim(left=0)
     ax.legend(fontsize=8)
-    fig.tight_layout()
+    fig.text(0.01, 0.005, "points: plateau means (filled: positive, open: negative direction);"
+             " bars: +-1 standard deviation of the samples", fontsize=7, va="bottom")
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
     png = Path(png)
     tmp = png.with_name(f".{png.name}.tmp.png")
     fig.savefig(tmp, dpi=120)
