@@ -77,7 +77,10 @@ def summary_kpis(frame, scenario) -> dict:
     changes = layer_change_kpis(frame, scenario)
     contact = frame["rock_true"].astype(str).to_numpy() != "none"
     err = (frame["omega_ref"] - frame["omega_1"]).to_numpy()
-    worst = lambda key: float(np.nanmax([c[key] for c in changes])) if changes else math.nan  # noqa: E731
+
+    def worst(key):
+        values = [c[key] for c in changes if math.isfinite(c[key])]
+        return float(max(values)) if values else math.nan
     return {
         "layer_changes": changes,
         "max_speed_dip": worst("speed_dip"),

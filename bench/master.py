@@ -19,10 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .adaptive import FALLBACK, AdaptiveTracker
-from .controller import OpenLoop, PlainPI, StateFeedbackPI
-from .design import design_vectors, paper_vectors
-from .errors import ScenarioError, SimulationError
+from .adaptive import FALLBACK
+from .control_stack import ControlStack, controller_vectors, make_observer  # noqa: F401 (re-exported)
+from .errors import SimulationError
 from .fmu import Slave
 from .plant import load_plant
 from .rocks import NO_CONTACT, load_database
@@ -47,43 +46,30 @@ class SimulationResult:
     fmu_guid: str = ""
 
 
-def controller_vectors(scenario, db, plant) -> tuple[dict, dict]:
-    """({name: r} the controller may use, {name: Design} of the project's design) for a scenario."""
-    c = scenario.controller
-    designs = design_vectors(db, plant, T_R=c.T_R, f_R=c.f_R, fallback_negative_damping=c.fallback_negative_damping,
-                             Ts=scenario.controller_period)
-    if c.vectors == "paper":
-        vectors = {name: list(map(float, r)) for name, r in paper_vectors(db).items()}
-        if not vectors:
-            raise ScenarioError("controller.vectors = 'paper', but no rock in the database has a paper_vector")
-        # The paper's standard vector is not printed; by the same rule as ours (design for the largest
-        # negative damping) it is the vector of the rock with the largest negative damping.
-        strongest = max(vectors, key=lambda n: db.scaled(n).negative_damping())
-        vectors[FALLBACK] = vectors[strongest]
-    else:
-        vectors = {name: list(map(float, d.r)) for name, d in designs.items()}
-    return vectors, designs
+def friction_schedule(scenario, rocks_scaled: dict, h: float) -> dict:
+    """{communication step index: (T_C, T_S, omega_S, sigma_2)} at which the FMU's friction inputs change.
 
-
-def _make_controller(scenario, vectors, Ts):
-    c = scenario.controller
-    if c.kind in ("adaptive", "paper"):
-        return StateFeedbackPI(vectors[FALLBACK], Ts, c.torque_limit, scenario.adaptive.bumpless), FALLBACK
-    if c.kind == "fixed":
-        if c.rock not in vectors:
-            raise ScenarioError(f"controller.rock: no {c.vectors} vector for {c.rock!r} (have: {', '.join(vectors)})")
-        return StateFeedbackPI(vectors[c.rock], Ts, c.torque_limit), c.rock
-    if c.kind == "pi":
-        return PlainPI(c.kp, c.ki, Ts, c.torque_limit), None
-    return OpenLoop(c.torque), None
-
-
-def _make_observer(scenario, plant):
-    from .observer import Observer
-    n = scenario.noise
-    # designed from the stated sensor noise (a floor keeps the design well posed without noise)
-    return Observer.design(plant, Ts=scenario.controller_period, omega_noise_std=max(n.omega_1_std, 1e-3),
-                           current_noise_std=max(n.torque_std, 0.05))
+    A layer with a ramp engages linearly from the previous layer's friction over its ramp time (the
+    weight on bit applied gradually): T_C, T_S and sigma_2 interpolate; omega_S is the new rock's when
+    coming from no contact (it has none), else it interpolates too.
+    """
+    schedule = {}
+    previous = tuple(NO_CONTACT.as_inputs()[k] for k in FRICTION_INPUTS)
+    for layer in scenario.formation:
+        rock = NO_CONTACT if layer.rock == "none" else rocks_scaled[layer.rock]
+        target = tuple(rock.as_inputs()[k] for k in FRICTION_INPUTS)
+        first = int(math.ceil(layer.start / h - 1e-9))
+        n_ramp = int(round(layer.ramp / h))
+        from_contact = any(previous[i] != 0.0 for i in (0, 1, 3))
+        for j in range(1, n_ramp):
+            f = j / n_ramp
+            value = [p + (q - p) * f for p, q in zip(previous, target)]
+            if not from_contact:
+                value[2] = target[2]
+            schedule[first + j - 1] = tuple(value)
+        schedule[first + max(n_ramp - 1, 0)] = target
+        previous = target
+    return schedule
 
 
 def _raw_function(lib, name, *argtypes):
@@ -100,14 +86,10 @@ def run(scenario, db=None, plant=None, progress: bool | None = None) -> Simulati
     n_sub = int(round(Ts / h))
     n_ticks = int(math.ceil(scenario.duration / Ts - 1e-9))
     n_rows = n_ticks * n_sub + 1
-    vectors, designs = controller_vectors(scenario, db, plant)
-    controller, active = _make_controller(scenario, vectors, Ts)
+    stack = ControlStack(scenario, plant, db)
+    vectors, designs = stack.vectors, stack.designs
     rocks_scaled = {name: db.scaled(name) for name in db.names()}
-    a = scenario.adaptive
-    tracker = AdaptiveTracker(rocks_scaled, a.tolerance, a.confirm_time, a.hold_time, a.min_bit_speed) \
-        if scenario.controller.kind in ("adaptive", "paper") else None
-    observer = _make_observer(scenario, plant) if scenario.estimation == "measured-only" else None
-    J_L = plant.J_L
+    observer = stack.observer
     rock_names = ["none", *db.names(), FALLBACK]
     rock_code = {name: i for i, name in enumerate(rock_names)}
     vector_names = list(vectors)
@@ -116,11 +98,7 @@ def run(scenario, db=None, plant=None, progress: bool | None = None) -> Simulati
     # Inputs known in advance: setpoint per tick, friction changes per communication step, sensor noise.
     tick_times = np.arange(n_ticks) * Ts
     omega_ref = np.array([scenario.omega_ref(t) for t in tick_times])
-    layer_at_step = {}
-    for layer in scenario.formation:
-        step = int(math.ceil(layer.start / h - 1e-9))
-        rock = NO_CONTACT if layer.rock == "none" else rocks_scaled[layer.rock]
-        layer_at_step[step] = tuple(rock.as_inputs()[k] for k in FRICTION_INPUTS)
+    layer_at_step = friction_schedule(scenario, rocks_scaled, h)
     rng = np.random.default_rng(scenario.noise.seed)
     noise_omega = rng.standard_normal(n_ticks) * scenario.noise.omega_1_std
     noise_torque = rng.standard_normal(n_ticks) * scenario.noise.torque_std
@@ -164,7 +142,7 @@ def run(scenario, db=None, plant=None, progress: bool | None = None) -> Simulati
 
     if get_real(component, vr_out, n_out, rec_address) > 1:
         fail(f"DrillString: fmi2GetReal failed at t = 0: {'; '.join(slave.log[-2:])}", 0, 0)
-    T_ref_applied = None
+    active = stack.active
     i = 0  # record row of the current communication point
     t0 = time.perf_counter()
     for k in range(n_ticks):
@@ -175,30 +153,21 @@ def run(scenario, db=None, plant=None, progress: bool | None = None) -> Simulati
                  f"{speed_limit:g} rad/s; controller {scenario.controller.kind}, vector {active})", i + 1, k)
         w1_meas = w1 + noise_omega[k]
         Tel_meas = Tel + noise_torque[k]
-        if observer is not None:
-            est = observer.update(w1_meas, T_ref_applied, Tel_meas)
-            x_s = (est.omega_1, est.omega_2, est.delta_phi, est.T_el)
-            T_fric_est, w2_id = est.T_fric, est.omega_2
-            ctl[k, 5:] = (est.omega_2, est.delta_phi, est.T_el, est.T_12, est.alpha_2)
-        else:
-            x_s = (w1_meas, w2, dphi, Tel_meas)
-            T_fric_est, w2_id = T12 - J_L * a2, w2  # eq. (5) on the true signals
         w_ref = omega_ref[k]
-        if tracker is not None:
-            rock = tracker.update(t, T_fric_est, w2_id)
-            if rock != active:
-                controller.switch(vectors[rock], x_s)
-                active = rock
-            ident[k] = rock_code[rock]
-        T_ref = controller.step(x_s, w_ref)
+        T_ref = stack.step(t, w_ref, w1_meas, Tel_meas, (w1, w2, dphi, Tel, T12, a2))
+        if observer is not None:
+            est = stack.estimate
+            ctl[k, 5:] = (est.omega_2, est.delta_phi, est.T_el, est.T_12, est.alpha_2)
+        active = stack.active
+        if stack.tracker is not None:
+            ident[k] = rock_code[active]
         if not math.isfinite(T_ref):
             fail(f"controller produced a non-finite torque command at t = {t:g} s", i + 1, k)
-        ctl[k, :5] = (w_ref, T_ref, T_fric_est, w1_meas, Tel_meas)
+        ctl[k, :5] = (w_ref, T_ref, stack.T_fric_est, w1_meas, Tel_meas)
         if active is not None:
             active_vector[k] = vector_code[active]
         t_ref_buf[0] = T_ref
         set_real(component, vr_ref, 1, t_ref_buf)
-        T_ref_applied = T_ref
         for j in range(n_sub):
             step_index = i
             if step_index in layer_at_step:

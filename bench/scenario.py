@@ -28,6 +28,7 @@ class SetpointChange:
 class Layer:
     start: float         # s: the bit enters this rock layer
     rock: str            # rock database name, or "none" for no contact
+    ramp: float = 0.0    # s: the contact engages linearly over this time (weight on bit applied gradually)
 
 
 @dataclass(frozen=True)
@@ -192,7 +193,7 @@ def parse_scenario(doc: dict, name: str = "scenario", source: str = "<dict>", ro
         p = f"formation[{i}]."
         if not isinstance(layer, dict):
             raise ScenarioError(f"{_where(source, p[:-1])} must be a table")
-        _check_keys(layer, ("start", "rock"), source, p)
+        _check_keys(layer, ("start", "rock", "ramp"), source, p)
         if "start" not in layer or "rock" not in layer:
             raise ScenarioError(f"{_where(source, p + ('start' if 'start' not in layer else 'rock'))} is missing")
         rock = layer["rock"]
@@ -207,7 +208,10 @@ def parse_scenario(doc: dict, name: str = "scenario", source: str = "<dict>", ro
         if start >= duration:
             raise ScenarioError(f"{_where(source, p + 'start')} ({start:g} s) is not before the end of the "
                                 f"run ({duration:g} s)")
-        layers.append(Layer(start=start, rock=rock))
+        ramp = _num(layer, "ramp", 0.0, source, p, non_negative=True)
+        if layers and start < layers[-1].start + layers[-1].ramp:
+            raise ScenarioError(f"{_where(source, p + 'start')} is inside the previous layer's ramp")
+        layers.append(Layer(start=start, rock=rock, ramp=ramp))
 
     c = _table(doc, "controller", source)
     _check_keys(c, ControllerSettings.__dataclass_fields__, source, "controller.")
