@@ -56,7 +56,8 @@ class AdaptiveTracker:
         """(closest rock within the band or None, its distance [Nm]) at bit speed omega_2."""
         best, best_err = None, math.inf
         speed = abs(omega_2)
-        torque = math.copysign(friction_torque, omega_2) if omega_2 != 0 else friction_torque
+        # the curves are odd in omega: compare magnitudes along the direction of motion
+        torque = friction_torque if omega_2 >= 0 else -friction_torque
         for name, T_C, dT, inv_wS, sigma_2 in self._curves:
             x = speed * inv_wS
             err = abs(torque - (T_C + dT * math.exp(-x * x) + sigma_2 * speed))

@@ -120,6 +120,10 @@ def run(scenario, db=None, plant=None, progress: bool | None = None) -> Simulati
     t_ref_buf = (ctypes.c_double * 1)()
     fric_buf = (ctypes.c_double * 4)()
     rec_address, row_bytes, n_out = rec.ctypes.data, rec.strides[0], len(FMU_OUTPUTS)
+    rec_flat = memoryview(rec).cast("B").cast("d")  # fast scalar reads of the row the FMU just wrote
+    # per-tick controller signals known only inside the loop (list appends are the cheapest record)
+    T_ref_log, T_fric_est_log = [], []
+    log_T_ref, log_T_fric_est = T_ref_log.append, T_fric_est_log.append
     speed_limit = scenario.speed_limit
 
     progress_bar = None
@@ -131,6 +135,11 @@ def run(scenario, db=None, plant=None, progress: bool | None = None) -> Simulati
     chunk = max(1, n_ticks // 100)
 
     def frame_until(n_rows_done: int, n_ticks_done: int) -> pd.DataFrame:
+        ctl[:, 0] = omega_ref
+        ctl[:len(T_ref_log), 1] = T_ref_log
+        ctl[:len(T_fric_est_log), 2] = T_fric_est_log
+        ctl[:, 3] = rec[:-1:n_sub, _O["omega_1"]] + noise_omega
+        ctl[:, 4] = rec[:-1:n_sub, _O["T_el"]] + noise_torque
         return _assemble(scenario, rec[:n_rows_done], ctl, ident, active_vector, n_sub, n_ticks_done, rock_names,
                          vector_names, vectors, h)
 
@@ -147,7 +156,7 @@ def run(scenario, db=None, plant=None, progress: bool | None = None) -> Simulati
     t0 = time.perf_counter()
     for k in range(n_ticks):
         t = k * Ts
-        w1, w2, dphi, T12, Tel, a2 = rec[i, :6].tolist()
+        w1, w2, dphi, T12, Tel, a2 = rec_flat[i * n_out:i * n_out + 6].tolist()
         if not (abs(w1) < speed_limit and abs(w2) < speed_limit):
             fail(f"run diverged at t = {t:g} s: omega_1 = {w1:g}, omega_2 = {w2:g} rad/s (speed_limit "
                  f"{speed_limit:g} rad/s; controller {scenario.controller.kind}, vector {active})", i + 1, k)
@@ -163,7 +172,8 @@ def run(scenario, db=None, plant=None, progress: bool | None = None) -> Simulati
             ident[k] = rock_code[active]
         if not math.isfinite(T_ref):
             fail(f"controller produced a non-finite torque command at t = {t:g} s", i + 1, k)
-        ctl[k, :5] = (w_ref, T_ref, stack.T_fric_est, w1_meas, Tel_meas)
+        log_T_ref(T_ref)
+        log_T_fric_est(stack.T_fric_est)
         if active is not None:
             active_vector[k] = vector_code[active]
         t_ref_buf[0] = T_ref

@@ -1,0 +1,128 @@
+"""Benchmark: the paper scenario (50 s, 10 ms) under the project's master, against
+(a) the same closed loop written with ``fmpy.simulate_fmu`` and a ``step_finished`` callback, and
+(b) a raw loop of ctypes FMU calls with no controller (the floor).
+
+All three run side by side in one process, interleaved, several repeats; the report gives medians and
+the ratios, which are what carry over between machines (absolute times on these shared 2-core VMs vary
+about 30 % run to run).
+
+    python benchmarks/bench_master.py [--repeats 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from fmpy import simulate_fmu  # noqa: E402
+
+from bench import master  # noqa: E402
+from bench.control_stack import ControlStack  # noqa: E402
+from bench.fmu import Slave  # noqa: E402
+from bench.fmubuild import fmu_path  # noqa: E402
+from bench.plant import load_plant  # noqa: E402
+from bench.rocks import load_database  # noqa: E402
+from bench.scenario import load_scenario  # noqa: E402
+
+OUTPUTS = ("omega_1", "omega_2", "delta_phi", "T_el", "T_12", "alpha_2")
+
+
+def run_master(scenario, db):
+    result = master.run(scenario, db=db, progress=False)
+    return result.loop_seconds, float(result.frame["omega_1"].iloc[-1])
+
+
+def run_simulate_fmu(scenario, db, plant, stop_time=None):
+    """The closed loop a user would write with FMPy alone: control in the step_finished callback."""
+    stack = ControlStack(scenario, plant, db)
+    layers = {int(math.ceil(layer.start / scenario.plant_step - 1e-9)): db.scaled(layer.rock).as_inputs()
+              for layer in scenario.formation}
+    state = {"vr": None, "k": 0}
+
+    def step_finished(t, recorder):
+        fmu = recorder.fmu
+        if state["vr"] is None:
+            md = recorder.modelDescription
+            vr = {v.name: v.valueReference for v in md.modelVariables}
+            state["vr"] = vr
+            state["out"] = [vr[n] for n in OUTPUTS]
+            state["fric"] = [vr[n] for n in ("T_C", "T_S", "omega_S", "sigma_2")]
+            state["ref"] = [vr["T_ref"]]
+        k = state["k"] = state["k"] + 1
+        if k in layers:
+            fmu.setReal(state["fric"], list(layers[k].values()))
+        w1, w2, dphi, Tel, T12, a2 = fmu.getReal(state["out"])
+        T_ref = stack.step(t, scenario.omega_ref(t), w1, Tel, (w1, w2, dphi, Tel, T12, a2))
+        fmu.setReal(state["ref"], [T_ref])
+        return True
+
+    t0 = time.perf_counter()
+    result = simulate_fmu(str(fmu_path("DrillString")), stop_time=stop_time or scenario.duration,
+                          output_interval=scenario.plant_step, step_finished=step_finished,
+                          start_values=plant.as_parameters(), output=["omega_1"], fmi_type="CoSimulation")
+    return time.perf_counter() - t0, float(result["omega_1"][-1])
+
+
+def run_raw(scenario, db, plant):
+    """The floor: ctypes calls only, constant torque, the same outputs read every step."""
+    slave = Slave("DrillString", parameters=plant.as_parameters())
+    lib, c = slave._lib, slave._component
+    fn = lambda name, *a: ctypes.CFUNCTYPE(ctypes.c_int, *a)(ctypes.cast(getattr(lib, name), ctypes.c_void_p).value)  # noqa
+    get = fn("fmi2GetReal", ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
+    set_ = fn("fmi2SetReal", ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
+    step = fn("fmi2DoStep", ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+    vr_out = (ctypes.c_uint * len(OUTPUTS))(*slave.value_references(OUTPUTS))
+    vr_ref = (ctypes.c_uint * 1)(*slave.value_references(["T_ref"]))
+    out = (ctypes.c_double * len(OUTPUTS))()
+    ref = (ctypes.c_double * 1)(60.0)
+    h = scenario.plant_step
+    n = int(round(scenario.duration / h))
+    t0 = time.perf_counter()
+    for i in range(n):
+        set_(c, vr_ref, 1, ref)
+        step(c, i * h, h, 1)
+        get(c, vr_out, len(OUTPUTS), out)
+    elapsed = time.perf_counter() - t0
+    slave.close()
+    return elapsed, out[0]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=7)
+    args = ap.parse_args(argv)
+    scenario = load_scenario("paper")
+    db = load_database()
+    plant = load_plant(scenario.plant)
+    run_master(scenario, db)  # warm up: build/extract FMU, import everything
+    times = {"master loop": [], "simulate_fmu loop (a)": [], "raw ctypes floor (b)": []}
+    finals = {}
+    for _ in range(args.repeats):
+        t, finals["master"] = run_master(scenario, db)
+        times["master loop"].append(t)
+        full, finals["simulate_fmu"] = run_simulate_fmu(scenario, db, plant)
+        overhead, _ = run_simulate_fmu(scenario, db, plant, stop_time=scenario.plant_step)
+        times["simulate_fmu loop (a)"].append(full - overhead)  # without extraction and set-up
+        t, _ = run_raw(scenario, db, plant)
+        times["raw ctypes floor (b)"].append(t)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    print(f"paper scenario: {scenario.duration:g} s at {scenario.plant_step * 1e3:g} ms, {args.repeats} repeats "
+          "(median, [min, max])")
+    for k, v in times.items():
+        print(f"  {k:<24} {med[k] * 1e3:7.1f} ms  [{min(v) * 1e3:.1f}, {max(v) * 1e3:.1f}]  "
+              f"{scenario.duration / med[k]:7.0f}x real time")
+    m, a, b = med["master loop"], med["simulate_fmu loop (a)"], med["raw ctypes floor (b)"]
+    print(f"  ratio simulate_fmu / master: {a / m:.2f} (target >= 2)")
+    print(f"  ratio master / raw floor:    {m / b:.2f} (target <= 1.5)")
+    print(f"  final omega_1: master {finals['master']:.6f}, simulate_fmu {finals['simulate_fmu']:.6f} rad/s")
+
+
+if __name__ == "__main__":
+    main()
