@@ -275,3 +275,81 @@ class Observer:
     def x(self) -> np.ndarray:
         """Copy of the internal state estimate: OBSERVER_STATES, then T_conv."""
         return self._x.copy()
+
+
+# ---------------------------------------------------------------- observer + controller + plant
+
+
+def closed_loop_with_observer(observer, r, load_damping: float, with_current: bool = True):
+    """(M, N): the sampled linear loop plant + observer + PI state controller, as the control stack runs it.
+
+    The true plant is ``plant_matrices(plant, load_damping)`` (``load_damping`` = k_F, the slope of the
+    friction curve at the operating point, which the observer's model leaves out), sampled by ZOH. Per
+    period k, in deviations from an operating point (omega_ref and the friction offset drop out):
+
+        y_k      = [omega_1, T_el](t_k) + v_k                         (v_k: sensor noise)
+        xhat_k   = (I - L C)(A_d xhat_{k-1} + b_d T_ref_{k-1}) + L y_k   (Observer.update)
+        T_ref_k  = -r_1..4 xhat_k[:4] - r_5 x_PI_k                       (StateFeedbackPI.step)
+        x_PI_k+1 = x_PI_k - Ts xhat_k[omega_1]                           (forward Euler, as the controller)
+
+    Loop state s_k = [x_k (4), xhat_{k-1} (6), T_ref_{k-1}, x_PI_k]; s_{k+1} = M s_k + N v_k, with N's
+    columns for the omega_1 noise and (with current) the T_el noise. The loop is stable iff every
+    |eig(M)| < 1; a k_F != 0 is a model error of the observer, so this is not eig(controller) plus
+    eig(observer) (no separation).
+    """
+    plant, Ts = observer.plant, observer.Ts
+    A_s, b_s, _, _ = plant_matrices(plant, load_damping)
+    Phi, Gamma = discretise_zoh(A_s, b_s, Ts)
+    L, C = observer.gains[with_current], measurement_matrix(with_current)
+    r = np.asarray(r, dtype=float)
+    if r.shape != (5,) or not np.all(np.isfinite(r)):
+        raise ScenarioError(f"closed loop: r must be 5 finite gains, got {r.tolist()}")
+    n_y = C.shape[0]
+    C_plant = np.zeros((n_y, 4))  # what the sensors see of the true plant state
+    C_plant[0, _OMEGA_1] = 1.0
+    if with_current:
+        C_plant[1, _T_EL] = 1.0
+    n = 4 + N + 2
+    i_hat, i_T, i_PI = slice(4, 4 + N), 4 + N, 5 + N
+
+    # Each block row written as it is computed per period: xhat_k = H_x x + H_hat xhat + H_T T_prev + L v.
+    H_x, H_hat, H_T = L @ C_plant, (np.eye(N) - L @ C) @ observer.A_d, (np.eye(N) - L @ C) @ observer.b_d
+    xhat = np.zeros((N, n))
+    xhat[:, :4], xhat[:, i_hat], xhat[:, i_T] = H_x, H_hat, H_T
+    T_ref = -r[:4] @ xhat[:4]
+    T_ref[i_PI] -= r[4]
+    M = np.zeros((n, n))
+    M[:4, :4] = Phi
+    M[:4] += np.outer(Gamma, T_ref)
+    M[i_hat] = xhat
+    M[i_T] = T_ref
+    M[i_PI] = -Ts * xhat[_OMEGA_1]
+    M[i_PI, i_PI] += 1.0
+    # noise: enters through y only
+    xhat_v = L
+    T_v = -r[:4] @ xhat_v[:4]
+    Nv = np.zeros((n, n_y))
+    Nv[:4] = np.outer(Gamma, T_v)
+    Nv[i_hat] = xhat_v
+    Nv[i_T] = T_v
+    Nv[i_PI] = -Ts * xhat_v[_OMEGA_1]
+    return M, Nv
+
+
+LOOP_SIGNALS = {"omega_1": 0, "omega_2": 1, "delta_phi": 2, "T_el": 3, "T_ref": 4 + N}
+
+
+def loop_noise_std(observer, r, load_damping: float, omega_noise_std: float, current_noise_std=None) -> dict:
+    """Stationary standard deviation of plant signals and T_ref [rad/s, rad, Nm] of the linear loop
+    ``closed_loop_with_observer`` driven by white sensor noise (discrete Lyapunov equation).
+
+    Raises ScenarioError if that loop is unstable (no stationary state).
+    """
+    with_current = current_noise_std is not None
+    M, Nv = closed_loop_with_observer(observer, r, load_damping, with_current)
+    radius = max(abs(np.linalg.eigvals(M)))
+    if not radius < 1.0:
+        raise ScenarioError(f"closed loop with observer unstable (spectral radius {radius:.6g})")
+    S = np.diag([omega_noise_std ** 2] + ([current_noise_std ** 2] if with_current else []))
+    P = scipy.linalg.solve_discrete_lyapunov(M, Nv @ S @ Nv.T)
+    return {name: float(math.sqrt(max(P[i, i], 0.0))) for name, i in LOOP_SIGNALS.items()}
