@@ -1,0 +1,80 @@
+"""Scenario files: the shipped ones load, malformed ones are refused with the bad field named, and the
+setpoint/formation profiles evaluate as written."""
+
+import pytest
+
+from bench.errors import ScenarioError
+from bench.scenario import available_scenarios, load_scenario, parse_scenario
+
+ROCKS = ["granite", "sandstone", "marble"]
+PLANTS = ["paper", "lightly-damped"]
+
+
+def parse(doc):
+    return parse_scenario(doc, source="test.toml", rock_names=ROCKS, plant_names=PLANTS)
+
+
+def test_shipped_scenarios_load():
+    names = available_scenarios()
+    assert {"paper", "stick-slip"} <= set(names)
+    for name in names:
+        load_scenario(name)
+
+
+def test_paper_scenario_is_the_papers_section_4a():
+    s = load_scenario("paper")
+    assert s.duration == 50.0 and s.controller_period == 0.01 and s.plant == "paper"
+    assert [(layer.start, layer.rock) for layer in s.formation] == [(20.0, "granite"), (30.0, "sandstone"),
+                                                                     (40.0, "marble")]
+    assert s.omega_ref(9.999) == 0.0 and s.omega_ref(10.0) == 30.0
+    assert s.rock_at(19.99) == "none" and s.rock_at(35.0) == "sandstone"
+
+
+def test_ramps_interpolate_and_steps_jump():
+    s = parse({"setpoint": {"initial": 1.0, "change": [{"time": 2.0, "value": 3.0, "ramp": 2.0},
+                                                        {"time": 5.0, "value": -1.0}]}})
+    assert s.omega_ref(1.0) == 1.0
+    assert s.omega_ref(3.0) == pytest.approx(2.0)
+    assert s.omega_ref(4.5) == 3.0
+    assert s.omega_ref(5.0) == -1.0
+
+
+@pytest.mark.parametrize("doc, field", [
+    ({"duration": -1}, "duration"),
+    ({"duration": "long"}, "duration"),
+    ({"controller_period": 0.01, "plant_step": 0.003}, "plant_step"),
+    ({"plant": "granite-plant"}, "plant"),
+    ({"setpoint": {"change": [{"value": 3.0}]}}, "setpoint.change[0].time"),
+    ({"setpoint": {"change": [{"time": 5.0, "value": 1.0}, {"time": 1.0, "value": 2.0}]}}, "setpoint.change[1].time"),
+    ({"setpoint": {"change": [{"time": 1.0, "value": 2.0, "ramp": -1}]}}, "setpoint.change[0].ramp"),
+    ({"formation": [{"start": 5.0, "rock": "basalt"}]}, "formation[0].rock"),
+    ({"formation": [{"start": 5.0, "rock": "granite"}, {"start": 4.0, "rock": "marble"}]}, "formation[1].start"),
+    ({"formation": [{"start": 60.0, "rock": "granite"}]}, "formation[0].start"),
+    ({"formation": [{"rock": "granite"}]}, "formation[0].start"),
+    ({"controller": {"kind": "fuzzy"}}, "controller.kind"),
+    ({"controller": {"kind": "fixed"}}, "controller.rock"),
+    ({"controller": {"kind": "fixed", "rock": "basalt"}}, "controller.rock"),
+    ({"controller": {"vectors": "mine"}}, "controller.vectors"),
+    ({"controller": {"T_R": 0}}, "controller.T_R"),
+    ({"adaptive": {"tolerance": -2}}, "adaptive.tolerance"),
+    ({"adaptive": {"bumpless": "yes"}}, "adaptive.bumpless"),
+    ({"estimation": "psychic"}, "estimation"),
+    ({"noise": {"omega_1_std": -0.1}}, "noise.omega_1_std"),
+    ({"noise": {"seed": 1.5}}, "noise.seed"),
+    ({"colour": "blue"}, "colour"),
+    ({"adaptive": {"tolerence": 2.0}}, "adaptive.tolerence"),
+])
+def test_malformed_scenarios_name_the_field(doc, field):
+    with pytest.raises(ScenarioError) as info:
+        parse(doc)
+    assert f"'{field}'" in str(info.value)
+    assert "test.toml" in str(info.value)
+
+
+def test_a_missing_or_broken_file_is_reported(tmp_path):
+    with pytest.raises(ScenarioError, match="not found"):
+        load_scenario("no-such-scenario")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("duration = [\n")
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(bad)
