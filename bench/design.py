@@ -297,8 +297,9 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
                    help="eigenvalue rule: total decay rate 1/T_R of the placed modes [s] (default 0.02)")
     p.add_argument("--f-R", dest="f_R", type=float, default=0.5,
                    help="eigenvalue rule: damping-optimum double ratio (default 0.5)")
-    p.add_argument("--eigenvalues", nargs=5, default=None, metavar="ALPHA",
-                   help="five closed-loop eigenvalues given directly, e.g. -25 -12.5+21.65j -12.5-21.65j ...")
+    p.add_argument("--eigenvalues", default=None, metavar="A1,A2,A3,A4,A5",
+                   help="five closed-loop eigenvalues [1/s] given directly, comma-separated, e.g."
+                        " --eigenvalues=-25,-12.5+21.65j,-12.5-21.65j,-5,-4 (use '=': they start with '-')")
     p.add_argument("--fallback-negative-damping", type=float, default=None,
                    help=f"negative damping of the standard vector [Nm s/rad] "
                         f"(default {DEFAULT_FALLBACK_NEGATIVE_DAMPING})")
@@ -310,11 +311,12 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="overwrite an existing --robustness-plot file")
 
 
-def _parse_eigenvalues(texts):
+def _parse_eigenvalues(text: str) -> np.ndarray:
     try:
-        return np.array([complex(t.replace(" ", "").replace("i", "j")) for t in texts])
+        return np.array([complex(t.strip().replace(" ", "").replace("i", "j")) for t in text.split(",")])
     except ValueError as exc:
-        raise DesignError(f"--eigenvalues: cannot read {texts!r} as complex numbers ({exc})") from None
+        raise DesignError(f"--eigenvalues: cannot read {text!r} as comma-separated complex numbers ({exc})") \
+            from None
 
 
 def _pair(z) -> list:
@@ -374,8 +376,8 @@ def _fmt(x) -> str:
     return f"{x:11.4g}"
 
 
-def _print_tables(rep: dict, out=sys.stdout) -> None:
-    w = out.write
+def _print_tables(rep: dict, out=None) -> None:
+    w = (out or sys.stdout).write
     w(f"plant {rep['plant']!r}, T_R = {rep['T_R']:g} s, f_R = {rep['f_R']:g}, sampled checks at Ts = {rep['Ts']:g} s\n")
     w("state order: " + ", ".join(f"r_{i + 1}*{s}" for i, s in enumerate(rep["state_order"])) +
       "   (T_ref = -r^T x)\n")
