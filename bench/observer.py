@@ -292,15 +292,19 @@ def closed_loop_with_observer(observer, r, load_damping: float, with_current: bo
         T_ref_k  = -r_1..4 xhat_k[:4] - r_5 x_PI_k                       (StateFeedbackPI.step)
         x_PI_k+1 = x_PI_k - Ts xhat_k[omega_1]                           (forward Euler, as the controller)
 
-    Loop state s_k = [x_k (4), xhat_{k-1} (6), T_ref_{k-1}, x_PI_k]; s_{k+1} = M s_k + N v_k, with N's
-    columns for the omega_1 noise and (with current) the T_el noise. The loop is stable iff every
+    Loop state s_k = [x_k (4), xhat_{k-1} (6 with current, else 5: T_conv is then a held constant),
+    T_ref_{k-1}, x_PI_k]; s_{k+1} = M s_k + N v_k, with N's columns for the omega_1 noise and (with
+    current) the T_el noise. The loop is stable iff every
     |eig(M)| < 1; a k_F != 0 is a model error of the observer, so this is not eig(controller) plus
     eig(observer) (no separation).
     """
     plant, Ts = observer.plant, observer.Ts
     A_s, b_s, _, _ = plant_matrices(plant, load_damping)
     Phi, Gamma = discretise_zoh(A_s, b_s, Ts)
-    L, C = observer.gains[with_current], measurement_matrix(with_current)
+    # without current T_conv is a held constant (gain row zero): an input, not part of the loop
+    n_obs = N if with_current else len(OBSERVER_STATES)
+    L, C = observer.gains[with_current][:n_obs], measurement_matrix(with_current)[:, :n_obs]
+    A_d, b_d = observer.A_d[:n_obs, :n_obs], observer.b_d[:n_obs]
     r = np.asarray(r, dtype=float)
     if r.shape != (5,) or not np.all(np.isfinite(r)):
         raise ScenarioError(f"closed loop: r must be 5 finite gains, got {r.tolist()}")
@@ -309,12 +313,12 @@ def closed_loop_with_observer(observer, r, load_damping: float, with_current: bo
     C_plant[0, _OMEGA_1] = 1.0
     if with_current:
         C_plant[1, _T_EL] = 1.0
-    n = 4 + N + 2
-    i_hat, i_T, i_PI = slice(4, 4 + N), 4 + N, 5 + N
+    n = 4 + n_obs + 2
+    i_hat, i_T, i_PI = slice(4, 4 + n_obs), 4 + n_obs, 5 + n_obs
 
     # Each block row written as it is computed per period: xhat_k = H_x x + H_hat xhat + H_T T_prev + L v.
-    H_x, H_hat, H_T = L @ C_plant, (np.eye(N) - L @ C) @ observer.A_d, (np.eye(N) - L @ C) @ observer.b_d
-    xhat = np.zeros((N, n))
+    H_x, H_hat, H_T = L @ C_plant, (np.eye(n_obs) - L @ C) @ A_d, (np.eye(n_obs) - L @ C) @ b_d
+    xhat = np.zeros((n_obs, n))
     xhat[:, :4], xhat[:, i_hat], xhat[:, i_T] = H_x, H_hat, H_T
     T_ref = -r[:4] @ xhat[:4]
     T_ref[i_PI] -= r[4]
@@ -336,7 +340,7 @@ def closed_loop_with_observer(observer, r, load_damping: float, with_current: bo
     return M, Nv
 
 
-LOOP_SIGNALS = {"omega_1": 0, "omega_2": 1, "delta_phi": 2, "T_el": 3, "T_ref": 4 + N}
+LOOP_SIGNALS = ("omega_1", "omega_2", "delta_phi", "T_el", "T_ref")
 
 
 def loop_noise_std(observer, r, load_damping: float, omega_noise_std: float, current_noise_std=None) -> dict:
@@ -352,4 +356,5 @@ def loop_noise_std(observer, r, load_damping: float, omega_noise_std: float, cur
         raise ScenarioError(f"closed loop with observer unstable (spectral radius {radius:.6g})")
     S = np.diag([omega_noise_std ** 2] + ([current_noise_std ** 2] if with_current else []))
     P = scipy.linalg.solve_discrete_lyapunov(M, Nv @ S @ Nv.T)
-    return {name: float(math.sqrt(max(P[i, i], 0.0))) for name, i in LOOP_SIGNALS.items()}
+    sd = np.sqrt(np.clip(np.diag(P), 0.0, None))
+    return dict(zip(LOOP_SIGNALS, map(float, [*sd[:4], sd[len(M) - 2]])))

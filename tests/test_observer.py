@@ -339,3 +339,79 @@ def test_against_drillstring_fmu_with_rock_friction():
     before = truth[(times > 19) & (times < 20), col("T_fric")].mean()
     after = est[(times > 25) & (times < 30), col("T_fric")].mean()
     assert after - before > 3.0
+
+
+# ---------------------------------------------------------------- combined loop: plant + observer + controller
+
+from bench.controller import StateFeedbackPI  # noqa: E402
+from bench.design import design_vectors  # noqa: E402
+from bench.observer import closed_loop_with_observer, loop_noise_std  # noqa: E402
+from bench.rocks import load_database  # noqa: E402
+
+# Operating points of the two scenarios: paper at 30 rad/s, stick-slip (lightly damped) at 2 rad/s.
+OPERATING_SPEED = {"paper": 30.0, "lightly-damped": 2.0}
+
+
+def run_real_loop(plant, observer, r, k_F, x0, n, omega_std=0.0, current_std=0.0, seed=0):
+    """The real Observer and StateFeedbackPI on a scipy-ZOH linear plant with load damping k_F
+    (deviation variables: omega_ref = 0, no friction offset). Returns the plant states and T_ref per tick."""
+    A_s, b_s, _, _ = plant_matrices(plant, load_damping=k_F)
+    Phi, Gamma, *_ = scipy.signal.cont2discrete((A_s, b_s[:, None], np.eye(4), np.zeros((4, 1))),
+                                                observer.Ts, method="zoh")
+    controller = StateFeedbackPI(r, observer.Ts)
+    rng = np.random.default_rng(seed)
+    x, T_ref, xs, Ts_ref = np.array(x0, dtype=float), None, [], []
+    observer.reset()
+    for _ in range(n):
+        e = observer.update(x[0] + omega_std * rng.standard_normal(), T_ref,
+                            x[3] + current_std * rng.standard_normal())
+        T_ref = controller.step(e.state_vector(), 0.0)
+        xs.append(x.copy())
+        Ts_ref.append(T_ref)
+        x = Phi @ x + Gamma[:, 0] * T_ref
+    return np.array(xs), np.array(Ts_ref)
+
+
+def test_loop_matrix_reproduces_the_real_observer_and_controller():
+    plant = load_plant("lightly-damped")
+    r = design_vectors(load_database(), plant, Ts=plant.tau_pc)["sandstone"].r
+    obs = Observer.design(plant, omega_noise_std=OMEGA_STD, current_noise_std=0.5)
+    k_F, x0 = 0.5, np.array([0.3, -0.2, 0.05, 1.0])
+    xs, T_refs = run_real_loop(plant, obs, r, k_F, x0, 300)
+    M, _ = closed_loop_with_observer(obs, r, k_F)
+    # zero prior after reset = zero xhat_{-1} and T_ref_{-1} in the loop state; x_PI starts at 0
+    s = np.concatenate([x0, np.zeros(len(M) - 4)])
+    for k in range(300):
+        s = M @ s  # now s holds x_{k+1} and T_ref_k
+        assert s[-2] == pytest.approx(T_refs[k], rel=1e-6, abs=1e-6)
+        if k + 1 < 300:
+            np.testing.assert_allclose(s[:4], xs[k + 1], rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_combined_loop_stable_at_the_operating_point_for_every_rock_vector(name):
+    """Plant with the rock's real friction slope at the scenario speed + observer + that rock's vector.
+
+    The observer's model has no friction slope, so stability is not implied by the two designs."""
+    plant, db = load_plant(name), load_database()
+    designs = design_vectors(db, plant, Ts=plant.tau_pc)
+    obs = Observer.design(plant, omega_noise_std=OMEGA_STD, current_noise_std=0.5)
+    for rock in db.names():
+        k_F = float(db.scaled(rock).friction_slope(OPERATING_SPEED[name]))
+        for vector in (rock, "fallback"):
+            for with_current in (True, False):
+                M, _ = closed_loop_with_observer(obs, designs[vector].r, k_F, with_current)
+                radius = max(abs(np.linalg.eigvals(M)))
+                assert radius < 1.0, (name, rock, vector, with_current, radius)
+
+
+def test_loop_noise_std_matches_a_monte_carlo_run_of_the_real_loop():
+    plant = load_plant("lightly-damped")
+    r = design_vectors(load_database(), plant, Ts=plant.tau_pc)["sandstone"].r
+    obs = Observer.design(plant, omega_noise_std=OMEGA_STD, current_noise_std=0.5)
+    predicted = loop_noise_std(obs, r, 0.5, OMEGA_STD, 0.5)
+    xs, T_refs = run_real_loop(plant, obs, r, 0.5, np.zeros(4), 40000, OMEGA_STD, 0.5, seed=3)
+    burn = 2000
+    measured = {"omega_1": xs[burn:, 0].std(), "omega_2": xs[burn:, 1].std(), "T_ref": T_refs[burn:].std()}
+    for key, value in measured.items():
+        assert value == pytest.approx(predicted[key], rel=0.15), key
