@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from .errors import DatabaseError
 from .paths import data_dir
+from .tomlio import read_toml
 
 PLANT_FIELDS = ("J_M", "J_L", "c_12", "d_12", "tau_pc")
 
@@ -52,13 +52,7 @@ class PlantParameters:
 
 def load_plants(path: str | Path | None = None) -> dict:
     path = Path(path) if path is not None else data_dir() / "plants.toml"
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise DatabaseError(f"plant file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise DatabaseError(f"plant file {path} is not valid TOML: {exc}") from None
+    doc = read_toml(path, "plant file", DatabaseError)
     plants = {}
     for name, entry in doc.get("plants", {}).items():
         missing = [f for f in PLANT_FIELDS if f not in entry]

@@ -7,7 +7,6 @@ curve (torques and sigma_2 multiplied, omega_S unchanged).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import numpy as np
 
 from .errors import DatabaseError
 from .paths import data_dir
+from .tomlio import read_toml
 
 FRICTION_FIELDS = ("T_C", "T_S", "omega_S", "sigma_2")
 PAPER_VECTOR_FIELDS = ("r_1", "r_2", "r_3", "r_4", "r_5")
@@ -172,12 +172,6 @@ def parse_database(doc: dict, source: str = "database") -> RockDatabase:
 def load_database(path: str | Path | None = None) -> RockDatabase:
     """Load and validate the rock database (default ``data/rocks.toml``)."""
     path = Path(path) if path is not None else default_database_path()
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise DatabaseError(f"rock database {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise DatabaseError(f"rock database {path} is not valid TOML: {exc}") from None
+    doc = read_toml(path, "rock database", DatabaseError)
     db = parse_database(doc, source=str(path))
     return replace(db, path=path)

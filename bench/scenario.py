@@ -6,12 +6,12 @@ Every error names the file and the field (``controller.rock``, ``formation[2].st
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .errors import ScenarioError
 from .paths import data_dir
+from .tomlio import read_toml
 
 CONTROLLER_KINDS = ("adaptive", "fixed", "paper", "pi", "open-loop")
 ESTIMATION_MODES = ("full-state", "measured-only")
@@ -287,14 +287,9 @@ def available_scenarios() -> list:
 
 def load_scenario(name_or_path: str | Path, check_references: bool = True) -> Scenario:
     path = scenario_path(name_or_path)
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ScenarioError(f"scenario {name_or_path!r} not found ({path}; available: "
-                            f"{', '.join(available_scenarios())})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"scenario {path} is not valid TOML: {exc}") from None
+    doc = read_toml(path, "scenario", ScenarioError,
+                    missing=f"scenario {name_or_path!r} not found ({path}; available: "
+                            f"{', '.join(available_scenarios())})")
     rock_names = plant_names = None
     if check_references:
         from .plant import load_plants

@@ -29,12 +29,7 @@
 #define MAX_SUBSTEPS_PER_STEP 10000000
 
 static StribeckParameters friction_of(const Instance *inst) {
-    StribeckParameters p;
-    p.T_C = inst->r[VR_T_C];
-    p.T_S = inst->r[VR_T_S];
-    p.omega_S = inst->r[VR_omega_S];
-    p.sigma_2 = inst->r[VR_sigma_2];
-    return p;
+    return stribeck_from_variables(inst->r, VR_T_C, VR_T_S, VR_omega_S, VR_sigma_2);
 }
 
 static double shaft_torque(const Instance *inst, const double *x) {

@@ -2,6 +2,16 @@
 
 #include "stribeck.h"
 
+StribeckParameters stribeck_from_variables(const double *r, unsigned vr_T_C, unsigned vr_T_S, unsigned vr_omega_S,
+                                           unsigned vr_sigma_2) {
+    StribeckParameters p;
+    p.T_C = r[vr_T_C];
+    p.T_S = r[vr_T_S];
+    p.omega_S = r[vr_omega_S];
+    p.sigma_2 = r[vr_sigma_2];
+    return p;
+}
+
 double stribeck_magnitude(const StribeckParameters *p, double w) {
     double x;
     /* With T_S == T_C the exponential term vanishes and omega_S may be 0 (e.g. "no contact"). */

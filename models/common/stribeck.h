@@ -14,6 +14,10 @@ typedef struct {
     double sigma_2;  /* viscous coefficient [Nm s/rad] */
 } StribeckParameters;
 
+/* The four parameters read from a model's variable array at their value references. */
+StribeckParameters stribeck_from_variables(const double *r, unsigned vr_T_C, unsigned vr_T_S, unsigned vr_omega_S,
+                                           unsigned vr_sigma_2);
+
 /* Magnitude of the speed-dependent (non-viscous) part at |w|: T_C + (T_S - T_C) exp(-(w/omega_S)^2). */
 double stribeck_magnitude(const StribeckParameters *p, double w);
 
