@@ -1,0 +1,71 @@
+"""End to end: controller and adaptive algorithm on the observer's estimates ("measured-only") against the
+same scenario on the true FMU states ("full-state"), with realistic sensor noise."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from bench.kpi import severity, summary_kpis
+from bench.master import run
+from bench.scenario import NoiseSettings, load_scenario
+
+# encoder speed noise [rad/s] and current-derived air-gap torque noise [Nm] per sample
+REALISTIC_NOISE = NoiseSettings(omega_1_std=0.01, torque_std=0.5, seed=1)
+
+
+def simulate(name, estimation, noise):
+    scenario = replace(load_scenario(name), estimation=estimation, noise=noise)
+    result = run(scenario, progress=False)
+    return scenario, result.frame, summary_kpis(result.frame, scenario)
+
+
+@pytest.fixture(scope="module")
+def paper_runs():
+    return {mode: simulate("paper", mode, REALISTIC_NOISE) for mode in ("full-state", "measured-only")}
+
+
+def test_paper_every_rock_identified_on_estimates(paper_runs):
+    scenario, frame, kpis = paper_runs["measured-only"]
+    for layer, change in zip(scenario.formation, kpis["layer_changes"]):
+        assert math.isfinite(change["identification_delay"]), layer.rock
+        # identified for the rest of the layer once found: the last 5 s of the layer show its rock
+        end = frame[(frame.time > layer.start + 5.0) & (frame.time < layer.start + 10.0)]
+        assert (end.rock_identified == layer.rock).all(), layer.rock
+
+
+def test_paper_speed_kpis_close_to_full_state(paper_runs):
+    """Margins: measured (seeds 1-3) dip +0.11..0.13 rad/s, identification delay +0.05 s, rms x1.15."""
+    _, _, full = paper_runs["full-state"]
+    _, _, est = paper_runs["measured-only"]
+    assert est["max_speed_dip"] < full["max_speed_dip"] + 0.2
+    assert est["max_identification_delay"] < full["max_identification_delay"] + 0.1
+    assert est["rms_speed_error_in_contact"] < 1.3 * full["rms_speed_error_in_contact"]
+    assert est["max_stick_slip_severity"] < 0.01
+
+
+def _damped_after_engagement(scenario, frame):
+    contact = frame[frame.time > scenario.formation[0].start]
+    second_half = frame[frame.time > scenario.duration / 2].omega_2.to_numpy()
+    return severity(second_half), float(np.sum(contact.stuck > 0.5))
+
+
+def test_stick_slip_damped_on_estimates_without_noise():
+    scenario, frame, _ = simulate("stick-slip", "measured-only", NoiseSettings())
+    sev, stuck_rows = _damped_after_engagement(scenario, frame)
+    assert sev < 0.05
+    assert stuck_rows == 0
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 6, not reached with the designed lightly-damped vectors: the sampled loop (forward-Euler x_PI) "
+    "has a mode at -0.96 +- 23j 1/s even on true states (zeta 0.04); the observer's omega_2 / twist "
+    "estimates (r_2 = 482, r_3 = -1026 on a c_12 = 3.46 Nm/rad string) feed sensor noise into it: "
+    "linear loop T_ref sd 418 Nm (bench.observer.loop_noise_std), severity ~0.68 in this run. "
+    "Slower observers trade it for stuck time during the 5 s engagement (see docs/observer.md)."))
+def test_stick_slip_damped_on_estimates_with_realistic_noise():
+    scenario, frame, _ = simulate("stick-slip", "measured-only", REALISTIC_NOISE)
+    sev, stuck_rows = _damped_after_engagement(scenario, frame)
+    assert sev < 0.05
+    assert stuck_rows == 0
