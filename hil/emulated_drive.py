@@ -6,6 +6,12 @@ TPDO1/TPDO2 with the sample at this SYNC. So a command sent between SYNC k and k
 k+1, like a real drive in cyclic synchronous torque mode. The plant time advances by the nominal
 period per SYNC (it is SYNC-clocked: a late SYNC stretches wall time, not plant time).
 
+The rock schedule runs on the *run clock*: 0 at the master's first control cycle, i.e. the SYNC after
+the one at which the drive entered OPERATION ENABLED (restarted at every enable), one period per SYNC;
+before that the bit is off bottom. A layer starting at run time t_s acts from the plant step
+[t_s, t_s + h] on, as in the offline master. ``rock_log`` records (SYNC number, rock name) at every
+change, so a run can name the rock behind each sample (``rock_at_sync``).
+
 The drive keeps its own hard limits whatever the master sends: current limit (and with it the
 torque), max torque 0x6072, a speed limit fault, a consumer heartbeat on the master (0x1016).
 Faults (``inject_fault``) and a cut of its feedback (``cut_feedback``) can be injected for tests.
@@ -21,6 +27,7 @@ import time
 import canopen
 from canopen.sdo.exceptions import SdoAbortedError
 
+from bench.errors import ScenarioError
 from bench.rocks import NO_CONTACT, load_database
 
 from .bus import open_bus
@@ -83,6 +90,8 @@ class EmulatedDrive:
         self.state = "NOT READY TO SWITCH ON"
         self.t = 0.0
         self.syncs = 0
+        self._run_start_sync = None    # SYNC at which OPERATION ENABLED was entered (run clock origin)
+        self.rock_log = []             # (SYNC number, rock name) at every change of the rock
         self.torque_ref = 0.0          # torque the plant follows until the next SYNC [Nm]
         self.omega_1 = self.phi_1 = self.T_el = 0.0
         self.fault_reason = None
@@ -165,18 +174,39 @@ class EmulatedDrive:
             self._latch_commands()
             self._publish()
 
+    def run_time(self) -> float | None:
+        """Run-clock time [s] at which the plant step of the current SYNC starts (None before enable)."""
+        if self._run_start_sync is None:
+            return None
+        return (self.syncs - self._run_start_sync - 2) * self.rig.period_s
+
     def _apply_rock(self):
         rock = NO_CONTACT
-        for t_start, r in self.rock_schedule:
-            if self.t + 1e-9 >= t_start:
-                rock = r
+        tau = self.run_time()
+        if tau is not None:
+            for t_start, r in self.rock_schedule:
+                if tau + 1e-9 >= t_start:
+                    rock = r
         if rock is not getattr(self.plant, "rock", None):
             self.plant.set_rock(rock)
+            self.rock_log.append((self.syncs, rock.name))
+
+    def rock_at_sync(self, sync: int) -> str:
+        """Name of the rock the plant step ending at SYNC number ``sync`` ran with."""
+        name = NO_CONTACT.name
+        for s, n in self.rock_log:
+            if s > sync:
+                break
+            name = n
+        return name
 
     def _latch_commands(self):
         rpdo = self.node.rpdo[1]
         controlword = rpdo[0x6040].raw
+        before = self.state
         self.state = next_state(self.state, controlword, self._previous_cw, self.fault_reason is not None)
+        if self.state == "OPERATION ENABLED" and before != "OPERATION ENABLED":
+            self._run_start_sync = self.syncs
         self._previous_cw = controlword
         if self._fault_pending is not None and self.fault_reason is None:
             self.fault_reason, code = self._fault_pending
@@ -249,11 +279,30 @@ def parse_rock_schedule(text: str):
     return schedule or [(0.0, NO_CONTACT)]
 
 
+def schedule_from_scenario(scenario, rig: RigProfile, db=None):
+    """The scenario's formation as a rock schedule at rig scale: simulation-scale rock / ``rig.scale``.
+
+    The emulated drive switches contact in one step; a layer with an engagement ramp is refused.
+    """
+    db = db or load_database()
+    schedule = [(0.0, NO_CONTACT)]
+    for i, layer in enumerate(scenario.formation):
+        if layer.ramp > 0:
+            raise ScenarioError(f"scenario {scenario.name}: formation[{i}].ramp = {layer.ramp:g} s: the emulated"
+                                " drive switches rock contact in one step (use ramp = 0 for HIL runs)")
+        rock = NO_CONTACT if layer.rock == "none" else db.scaled(layer.rock).scaled(1.0 / rig.scale)
+        schedule.append((layer.start, rock))
+    return schedule
+
+
 def configure_parser(parser):
     parser.add_argument("--bus", default="loopback", help="bus config: path or built-in name (default loopback)")
     parser.add_argument("--rig", default="paper-rig", help="rig profile in data/rigs/ (default paper-rig)")
+    parser.add_argument("--scenario", default=None,
+                        help="take the rock schedule from this scenario's formation (e.g. paper-hil)")
     parser.add_argument("--rocks", default="0:none",
-                        help="rock contact over plant time, e.g. '0:none,20:granite,30:sandstone' (rig scale)")
+                        help="rock contact over run time, e.g. '0:none,20:granite,30:sandstone' (rig scale;"
+                             " ignored with --scenario)")
     parser.add_argument("--plant", choices=("auto", "fmu", "rigid"), default="auto",
                         help="plant model (auto: the DrillString FMU when available)")
     parser.add_argument("--duration", type=float, default=None, help="exit after this many seconds")
@@ -261,7 +310,11 @@ def configure_parser(parser):
 
 def run(args) -> int:
     rig = load_rig(args.rig)
-    schedule = parse_rock_schedule(args.rocks)
+    if args.scenario:
+        from bench.scenario import load_scenario
+        schedule = schedule_from_scenario(load_scenario(args.scenario), rig)
+    else:
+        schedule = parse_rock_schedule(args.rocks)
     bus = open_bus(args.bus)
     drive = EmulatedDrive(bus, rig, plant=make_plant(rig.plant, NO_CONTACT, args.plant), rock_schedule=schedule)
     stop = threading.Event()

@@ -24,7 +24,7 @@ from .errors import SafetyStop
 from .safety import Safety
 
 COLUMNS = ("cycle", "t_s", "lateness_s", "latency_s", "compute_s", "omega_1", "phi_1", "torque", "current",
-           "statusword", "state", "T_request", "T_command", "feedback", "event")
+           "statusword", "state", "sample", "T_request", "T_command", "feedback", "event")
 
 
 def sleep_until(deadline: float) -> None:
@@ -77,11 +77,13 @@ def run_loop(drive: Drive, controller, safety: Safety, *, period_s: float, durat
     """Run ``controller`` on ``drive`` for ``duration_s``; always ends with a quick stop and disable.
 
     ``controller(t_s, feedback) -> torque_Nm`` may carry ``log_columns`` (names) and
-    ``log_values()`` (values of the last call) to add its own signals to the cycle log.
+    ``log_values()`` (values of the last call) to add its own signals to the cycle log, and
+    ``commanded(T_command_Nm)``, called every cycle with the command actually sent (after safety).
     Ctrl-C (KeyboardInterrupt) ends the run the same way and sets ``interrupted``.
     """
     feedback_timeout_s = 0.6 * period_s if feedback_timeout_s is None else feedback_timeout_s
     extra = tuple(getattr(controller, "log_columns", ()))
+    commanded = getattr(controller, "commanded", None)
     result = LoopResult(log_path=Path(log_path))
     safety.check_ready()
     with open(log_path, "w", newline="", buffering=1) as fh:   # line-buffered: one flush per cycle
@@ -111,7 +113,7 @@ def run_loop(drive: Drive, controller, safety: Safety, *, period_s: float, durat
                     try:
                         safety.check(fb, k)
                     except SafetyStop as stop:
-                        writer.writerow([k, f"{t:.4f}", _num(t_sync - deadline), "", "", "", "", "", "", "", "",
+                        writer.writerow([k, f"{t:.4f}", _num(t_sync - deadline), "", "", "", "", "", "", "", "", "",
                                          _num(T_request), "", int(fb is not None), f"trip: {stop}"]
                                         + [""] * len(extra))
                         result.cycles += 1
@@ -125,13 +127,15 @@ def run_loop(drive: Drive, controller, safety: Safety, *, period_s: float, durat
                         result.compute.append(compute)
                     T_command = safety.command(T_request, period_s)
                     drive.set_torque(T_command)
+                    if commanded is not None:
+                        commanded(T_command)
                     row = [k, f"{t:.4f}", _num(t_sync - deadline), _num(latency), _num(compute)]
                     if fb is not None:
                         row += [_num(fb.omega_1), _num(fb.phi_1), _num(fb.torque), _num(fb.current),
-                                fb.statusword, fb.state]
+                                fb.statusword, fb.state, fb.cycle]
                         values = tuple(controller.log_values()) if extra else ()
                     else:
-                        row += ["", "", "", "", "", ""]
+                        row += ["", "", "", "", "", "", ""]
                         values = ("",) * len(extra)
                     writer.writerow(row + [_num(T_request), _num(T_command), int(fb is not None), event]
                                     + [_num(v) if isinstance(v, float) else v for v in values])
@@ -156,6 +160,6 @@ def run_loop(drive: Drive, controller, safety: Safety, *, period_s: float, durat
             if result.stop is None and safety.report is None:
                 safety.stop("error", "unexpected exception in the loop", k)   # then the exception propagates
             report = result.stop or safety.report
-            writer.writerow([k, "", "", "", "", "", "", "", "", "", drive.state, "", "0", "", "stop: "
+            writer.writerow([k, "", "", "", "", "", "", "", "", "", drive.state, "", "", "0", "", "stop: "
                              f"{report['reason']}: {report['detail']}"] + [""] * len(extra))
     return result

@@ -36,12 +36,19 @@ class RigProfile:
     master_heartbeat_ms: int
     period_s: float
     watchdog_cycles: int
+    plant_base: str = "paper"       # the plants.toml set the rig is a scaled-down copy of
+    scale: float = 500.0            # rig scale factor: simulation torques / rig torques
     path: Path | None = None
 
     @property
     def torque_constant_Nm_per_A(self) -> float:
         """k_t = rated torque / rated current."""
         return self.rated_torque_Nm / self.rated_current_A
+
+    @property
+    def torque_resolution_Nm(self) -> float:
+        """Smallest torque command step: CiA 402 target torque 0x6071 is in per mille of rated torque."""
+        return self.rated_torque_Nm / 1000.0
 
 
 def _positive(doc: dict, table: str, key: str, source: str, integer: bool = False) -> float:
@@ -81,7 +88,8 @@ def parse_rig(doc: dict, name: str, source: str) -> RigProfile:
     eds = eds if eds.is_absolute() else EDS_DIR / eds
     if not eds.is_file():
         raise DatabaseError(f"rig profile {source}: EDS file {eds} does not exist")
-    return RigProfile(name=name, plant=plant, protocol=protocol, eds=eds, **p, **ints)
+    return RigProfile(name=name, plant=plant, protocol=protocol, eds=eds, plant_base=base, scale=float(scale),
+                      **p, **ints)
 
 
 def load_rig(name_or_path: str | Path = "paper-rig") -> RigProfile:
