@@ -28,7 +28,8 @@ import numpy as np
 from scipy.linalg import expm
 
 from bench.control_stack import ControlStack
-from bench.linear_model import augmented_matrices, plant_matrices
+from bench.design import discrete_closed_loop
+from bench.linear_model import plant_matrices
 
 LOG_COLUMNS = ("omega_ref", "T_ref", "T_el_meas", "T_fric_est", "omega_2_est", "rock_identified",
                "r_1", "r_2", "r_3", "r_4", "r_5")
@@ -47,28 +48,38 @@ def loop_matrix(plant, r, load_damping: float, Ts: float, delay_cycles: int = 1,
                 predictor: bool = False) -> np.ndarray:
     """Closed-loop matrix of the sampled PI state controller with ``delay_cycles`` periods of command delay.
 
-    State z_k = [x_k (omega_1, omega_2, delta_phi, T_el, x_PI), u_k-1, ..., u_k-d]; the plant is sampled
-    exactly (ZOH); x_k+1 = Phi x_k + Gamma u_k-d. Without predictor u_k = -r x_k; with it (one period
-    only) u_k = -r (Phi x_k + Gamma u_k-1), the state predicted for when u_k starts acting.
-    ``load_damping`` is k_F [Nm s/rad] (minus a rock's negative damping).
+    Built on ``bench.design.discrete_closed_loop`` (the loop exactly as ``StateFeedbackPI`` runs it,
+    no delay), split into its open loop P0 (r = 0) and the rank-one feedback Gamma k^T, Gamma the ZOH
+    input vector: so whatever integration rule the controller uses is carried over. State
+    z_k = [x_k (omega_1, omega_2, delta_phi, T_el, x_PI), u_k-1, ..., u_k-d]; the oldest command acts
+    over the coming period. Without predictor u_k = -k^T x_k; with it (one period only) the controller
+    sees x~_k = [Phi x_s,k + Gamma u_k-1, x_PI,k] and integrates its error from that, as
+    ``OneStepPredictor`` + ``StateFeedbackPI`` do. ``load_damping`` is k_F [Nm s/rad] (minus a rock's
+    negative damping).
     """
-    A, b = augmented_matrices(plant, load_damping)
-    Phi, Gamma = zoh(A, b[:, None], Ts)
-    Gamma = Gamma[:, 0]
-    r = np.asarray(r, dtype=float)
     d = int(delay_cycles)
     if predictor and d != 1:
         raise ValueError("the one-step predictor compensates exactly one period of delay")
+    closed = discrete_closed_loop(plant, r, -load_damping, Ts)
     if d == 0:
-        return Phi - np.outer(Gamma, r)
+        return closed
+    P0 = discrete_closed_loop(plant, np.zeros(5), -load_damping, Ts)
+    A_s, b_s, _, _ = plant_matrices(plant, load_damping)
+    Gamma = np.append(zoh(A_s, b_s[:, None], Ts)[1][:, 0], 0.0)
+    k = Gamma @ (P0 - closed) / (Gamma @ Gamma)          # P0 - closed = Gamma k^T
     n = 5 + d
     Z = np.zeros((n, n))
-    Z[:5, :5] = Phi
-    Z[:5, n - 1] = Gamma                       # the oldest command acts now
-    Z[5, :5] = -r @ Phi if predictor else -r   # the new command
-    if predictor:
-        Z[5, 5] = -r @ Gamma
-    for j in range(6, n):                      # shift register of commands in flight
+    if not predictor:
+        Z[:5, :5] = P0
+        Z[:5, n - 1] = Gamma
+        Z[5, :5] = -k
+    else:
+        seen = np.zeros((5, n))                           # z -> x~ = [Phi x_s + Gamma u_k-1, x_PI]
+        seen[:4, :4], seen[:4, 5], seen[4, 4] = P0[:4, :4], Gamma[:4], 1.0
+        Z[:4, :4], Z[:4, 5] = P0[:4, :4], Gamma[:4]       # the plant, driven by u_k-1
+        Z[4] = P0[4] @ seen                               # the controller integrates the seen speed error
+        Z[5] = -k @ seen
+    for j in range(6, n):                                 # shift register of commands in flight
         Z[j, j - 1] = 1.0
     return Z
 

@@ -221,6 +221,9 @@ def hil_run(*, scenario=DEFAULT_SCENARIO, bus="virtual", rig="paper-rig", durati
         }
         if isinstance(ctrl, HilController):
             frame = results_frame(log_path, scenario, db, emulated.rock_at_sync if emulated else None)
+            if len(frame):    # a stopped or interrupted run: KPIs and plots only for the layers it reached
+                end = float(frame["time"].iloc[-1])
+                scenario = scenario.replace(formation=tuple(la for la in scenario.formation if la.start < end))
             write_parquet(tmp / "results.parquet", frame)
             summary["kpis"] = hil_kpis(frame, scenario)
             summary["vectors"] = ctrl.stack.vectors

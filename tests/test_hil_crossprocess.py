@@ -6,14 +6,23 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
+from bench.scenario import Layer, load_scenario
 from hil.hub import start_hub_thread
 from hil.run import hil_run
 
 REPO = Path(__file__).resolve().parents[1]
+# paper-hil compressed further (step at 0.5 s, a layer per second) to keep the test short; the
+# drive process gets the same schedule on its command line
+ROCKS = "1.5:granite,2.5:sandstone,3.5:marble"
+PAPER_HIL = load_scenario("paper-hil")
+SHORT = PAPER_HIL.replace(
+    duration=4.5, setpoint=(replace(PAPER_HIL.setpoint[0], time=0.5),),
+    formation=tuple(Layer(start=float(t), rock=r) for t, r in (x.split(":") for x in ROCKS.split(","))))
 
 
 def drillbench(*args, **kw):
@@ -27,7 +36,7 @@ def loopback(tmp_path):
     hub = start_hub_thread()
     cfg = tmp_path / "bus.toml"
     cfg.write_text(f'[bus]\ninterface = "socketcand"\nchannel = "can0"\nhost = "127.0.0.1"\nport = {hub.port}\n')
-    drive = drillbench("emulate-drive", "--bus", str(cfg), "--plant", "fmu", "--rocks", "1.2:granite")
+    drive = drillbench("emulate-drive", "--bus", str(cfg), "--plant", "fmu", "--rocks", ROCKS)
     line = drive.stdout.readline()            # "... ready" once the node is on the bus
     assert "ready" in line, drive.stderr.read()
     yield cfg
@@ -36,22 +45,27 @@ def loopback(tmp_path):
     hub.stop()
 
 
-def test_run_over_the_loopback_hub_tracks_the_setpoint(loopback, tmp_path):
-    summary = hil_run(bus=loopback, duration_s=2.0, out_dir=tmp_path / "run")
+def test_run_over_the_loopback_hub_tracks_the_setpoint_and_identifies_the_rocks(loopback, tmp_path):
+    summary = hil_run(scenario=SHORT, bus=loopback, out_dir=tmp_path / "run", make_plots=False)
     assert not summary["emulated_drive"] and summary["stop"] is None
-    assert summary["kpis"]["mean_abs_speed_error_rad_s"] < 0.5
     tm = summary["timing"]
-    assert tm["cycles"] + tm["skipped_cycles"] == 200
+    assert tm["cycles"] + tm["skipped_cycles"] == 450
     assert tm["missed_feedback"] <= 0.05 * tm["cycles"]
+    k = summary["kpis"]
+    assert k["median_abs_speed_error_rad_s"] < 0.05
+    assert k["layers_identified"] == 3 and k["max_identification_delay"] < 0.5
 
 
 def test_sigint_to_drillbench_hil_quick_stops_and_keeps_the_log(loopback, tmp_path):
     out = tmp_path / "run"
     hil = drillbench("hil", "--bus", str(loopback), "--duration", "30", "--out", str(out), "--json")
-    log = out / "cycles.csv"
     deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and (not log.exists() or log.read_text().count("\n") < 30):
+    live = []          # while running, the log is in the run folder's hidden temporary sibling
+    while time.monotonic() < deadline and (not live or live[0].read_text().count("\n") < 30):
+        live = list(tmp_path.glob(f".{out.name}.*/cycles.csv"))
         time.sleep(0.05)
+    assert live, "no live cycle log"
+    log = out / "cycles.csv"
     hil.send_signal(signal.SIGINT)
     stdout, stderr = hil.communicate(timeout=15)
     assert hil.returncode == 130, stderr
@@ -62,3 +76,4 @@ def test_sigint_to_drillbench_hil_quick_stops_and_keeps_the_log(loopback, tmp_pa
     assert ",stop: interrupted: Ctrl-C / SIGTERM," in rows[-1]
     assert len(rows) - 2 == summary["timing"]["cycles"] >= 29    # header + cycles + stop row
     assert json.loads((out / "summary.json").read_text()) == summary
+    assert not list(tmp_path.glob(f".{out.name}.*"))          # the run folder was renamed into place

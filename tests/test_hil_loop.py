@@ -3,15 +3,21 @@
 import csv
 import uuid
 
+from dataclasses import replace
+
 import can
+import pandas as pd
 import pytest
 
+from bench import master
 from bench.errors import DatabaseError
+from bench.kpi import summary_kpis
+from bench.scenario import load_scenario
 from hil.bus import open_bus
 from hil.cia402 import CiA402Drive
 from hil.errors import SafetyStop
 from hil.rig import load_rig
-from hil.run import hil_run
+from hil.run import hil_run, make_controller
 from hil.safety import Safety, TorqueLimiter, Watchdog
 
 RIG = load_rig("paper-rig")
@@ -88,16 +94,22 @@ def test_refuses_to_start_when_drive_not_enabled(bus_cfg):
         master.close()
 
 
-def test_ten_times_rated_torque_never_reaches_the_bus(bus_cfg, tmp_path):
+def test_ten_times_rated_torque_from_the_real_controller_never_reaches_the_bus(bus_cfg, tmp_path):
     cfg, recorder = bus_cfg
-    # 0.25 s: at full torque the free rig passes its 60 rad/s speed limit after about 0.35 s
-    summary = hil_run(bus=cfg, duration_s=0.25, out_dir=tmp_path, plant="fmu",
-                      controller=lambda t, fb: 10 * RIG.rated_torque_Nm)
+    # the scenario's controller with a bug that multiplies its request by 10; step at 0.05 s so it pushes
+    # at once (0.25 s: at full torque the free rig passes its 60 rad/s speed limit after about 0.35 s)
+    scenario = load_scenario("paper-hil")
+    scenario = scenario.replace(setpoint=(replace(scenario.setpoint[0], time=0.05),))
+    controller = make_controller(scenario, RIG)
+    controller.request_gain = 10.0
+    summary = hil_run(scenario=scenario, bus=cfg, duration_s=0.25, out_dir=tmp_path / "run", plant="fmu",
+                      controller=controller, make_plots=False)
+    log = read_log(summary["log"])
+    assert max(float(r["T_request"]) for r in log if r["T_request"]) >= 5 * RIG.rated_torque_Nm   # it did ask
     limit = round(1000 * RIG.max_torque_Nm / RIG.rated_torque_Nm)
     commands = [tq for _, _, tq in rpdos(recorder)]
-    assert max(commands) == limit                # the controller did push: the clamp was reached ...
+    assert max(commands) == limit                # the clamp was reached ...
     assert max(abs(c) for c in commands) <= limit  # ... and never passed
-    log = read_log(summary["log"])
     assert max(float(r["torque"]) for r in log if r["torque"]) <= RIG.max_torque_Nm + 1e-3
     assert summary["stop"] is None and summary["final"]["reason"] == "end of run"
 
@@ -175,12 +187,30 @@ def test_ctrl_c_ends_in_quick_stop_then_disable_with_log_intact(bus_cfg, tmp_pat
     assert len(log) - 1 == summary["timing"]["cycles"] == 30   # cycles 0..29, t < 0.3 s
 
 
-def test_speed_pi_run_tracks_the_setpoint_and_reports_timing(tmp_path):
-    summary = hil_run(duration_s=2.0, out_dir=tmp_path, plant="fmu", rocks="1.2:granite",
+def test_paper_hil_run_tracks_the_setpoint_and_identifies_every_rock(tmp_path):
+    """The time-scaled paper scenario (16 s) on the emulated drive, on quantised measured signals only."""
+    scenario = load_scenario("paper-hil")
+    summary = hil_run(scenario=scenario, out_dir=tmp_path / "run", plant="fmu",
                       bus={"interface": "virtual", "channel": f"t-{uuid.uuid4().hex}"})
-    assert summary["stop"] is None
-    assert summary["kpis"]["mean_abs_speed_error_rad_s"] < 0.5     # 30 rad/s setpoint, granite from 1.2 s
+    assert summary["stop"] is None and summary["delay_predictor"]
     tm = summary["timing"]
-    assert tm["cycles"] + tm["skipped_cycles"] == 200
+    assert tm["cycles"] + tm["skipped_cycles"] == 1600
     assert tm["missed_feedback"] <= 0.05 * tm["cycles"]
     assert tm["feedback_latency_s"]["p50"] < RIG.period_s           # median only: these hosts are noisy
+    k = summary["kpis"]
+    assert k["median_abs_speed_error_rad_s"] < 0.05                  # 30 rad/s setpoint, from 2 s on
+    assert k["layers_identified"] == k["layers"] == 3
+    assert [c["to"] for c in k["layer_changes"]] == ["granite", "sandstone", "marble"]
+    assert k["max_identification_delay"] < 0.5                       # generous: offline it is 0.06-0.07 s
+    frame = pd.read_parquet(tmp_path / "run" / "results.parquet")
+    contact = frame["rock_true"].astype(str) != "none"
+    agree = (frame["rock_identified"].astype(str) == frame["rock_true"].astype(str))[contact]
+    assert agree.mean() > 0.95
+    assert frame["T_command"].abs().max() <= RIG.max_torque_Nm + 1e-12
+    # against the offline master on the same scenario (simulation scale, no command delay)
+    offline = summary_kpis(master.run(scenario, progress=False).frame, scenario)
+    for hil_change, off_change in zip(k["layer_changes"], offline["layer_changes"]):
+        assert hil_change["speed_dip"] < 2 * off_change["speed_dip"] + 0.05
+    assert set(summary["files"]) >= {"cycles.csv", "results.parquet", "summary.json", "fig7_speed_response.png",
+                                     "fig9_feedback_vector.png"}
+    assert all((tmp_path / "run" / f).is_file() for f in summary["files"])
