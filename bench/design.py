@@ -30,7 +30,8 @@ import numpy as np
 from scipy.linalg import expm
 
 from .errors import DrillbenchError
-from .linear_model import STATE_ORDER, augmented_matrices, closed_loop_matrix
+from .controller import sampled_gains
+from .linear_model import STATE_ORDER, closed_loop_matrix, plant_matrices
 from .plant import load_plant
 from .rocks import load_database
 
@@ -225,17 +226,25 @@ def paper_vectors(db) -> dict:
 
 
 def discrete_closed_loop(plant, r, negative_damping: float, Ts: float) -> np.ndarray:
-    """Phi - Gamma r^T of the ZOH-sampled loop: T_ref = -r^T x[k] held over [k Ts, (k+1) Ts).
+    """The 5x5 matrix of the sampled loop exactly as ``bench.controller.StateFeedbackPI`` runs it.
 
-    The whole augmented system (plant and integrator) is sampled exactly; the command acts at the
-    sampling instant, no computation delay.
+    State [omega_1, omega_2, delta_phi, T_el, x_PI] at t_k, x_PI the controller's rectangle sum of past
+    errors. The plant is sampled by zero-order hold (T_ref held over [k Ts, (k+1) Ts), applied at the
+    sampling instant, no computation delay); the controller applies ``sampled_gains(r, Ts)`` (its
+    trapezoidal integral) and adds Ts e_k to x_PI:
+
+        x_s,k+1 = Phi x_s,k + Gamma T_ref,k,   x_PI,k+1 = x_PI,k - Ts omega_1,k,   T_ref,k = -k^T x_k
     """
-    A, b = augmented_matrices(plant, -float(negative_damping))
-    M = np.zeros((6, 6))
-    M[:5, :5] = A
-    M[:5, 5] = b
-    E = expm(M * Ts)
-    return E[:5, :5] - np.outer(E[:5, 5], np.asarray(r, dtype=float))
+    A_s, b_s, _, _ = plant_matrices(plant, -float(negative_damping))
+    M = np.zeros((5, 5))
+    M[:4, :4] = A_s
+    M[:4, 4] = b_s
+    E = expm(M * Ts)  # [Phi, Gamma; 0, 1]
+    open_loop = np.eye(5)
+    open_loop[:4, :4] = E[:4, :4]
+    open_loop[4, 0] = -Ts
+    Gamma = np.append(E[:4, 4], 0.0)
+    return open_loop - np.outer(Gamma, sampled_gains(r, Ts))
 
 
 def discrete_spectral_radius(plant, r, negative_damping: float, Ts: float) -> float:

@@ -59,11 +59,12 @@ def test_stick_slip_damped_on_estimates_without_noise():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "issue 6, not reached with the designed lightly-damped vectors: the sampled loop (forward-Euler x_PI) "
-    "has a mode at -0.96 +- 23j 1/s even on true states (zeta 0.04); the observer's omega_2 / twist "
-    "estimates (r_2 = 482, r_3 = -1026 on a c_12 = 3.46 Nm/rad string) feed sensor noise into it: "
-    "linear loop T_ref sd 418 Nm (bench.observer.loop_noise_std), severity ~0.68 in this run. "
-    "Slower observers trade it for stuck time during the 5 s engagement (see docs/observer.md)."))
+    "issue 6, not reached: with the trapezoidal x_PI the sampled loop is well damped (sandstone vector "
+    "-6.2 +- 25.9j at 2 rad/s) and the linear loop's T_ref sd fell from 418 to 167 Nm, but severity is "
+    "0.32 in this run. The floor is the observer's omega_2 estimate: over 1728 eigenvalue sets the true "
+    "omega_2 sd stays >= 0.058 rad/s with the default friction_rate_std (5), gentler rules stick the bit "
+    "in the engagement ramp; a slower friction state (0.3) gives 0.07, no stuck time. "
+    "See docs/controller-design.md."))
 def test_stick_slip_damped_on_estimates_with_realistic_noise():
     scenario, frame, _ = simulate("stick-slip", "measured-only", REALISTIC_NOISE)
     sev, stuck_rows = _damped_after_engagement(scenario, frame)
