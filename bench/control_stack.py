@@ -95,7 +95,8 @@ class ControlStack:
         observer it is required.
         """
         if self.observer is not None:
-            est = self.observer.update(omega_1_meas, self.T_ref_applied, T_el_meas)
+            est = self.observer.update(omega_1_meas, self.T_ref_applied,
+                                       T_el_meas if self.scenario.observer.use_current else None)
             self.estimate = est
             x_s = (est.omega_1, est.omega_2, est.delta_phi, est.T_el)
             self.T_fric_est, self.omega_2_used = est.T_fric, est.omega_2
@@ -117,7 +118,9 @@ class ControlStack:
 
 def make_observer(scenario, plant, torque_scale: float = 1.0):
     from .observer import Observer
-    n = scenario.noise
-    # designed from the stated sensor noise (a floor keeps the design well posed without noise)
+    n, o = scenario.noise, scenario.observer
+    # designed from the stated sensor noise (a floor keeps the design well posed without noise); the
+    # friction's random-walk intensity scales with the torques
+    current = max(n.torque_std, 0.05) * torque_scale if o.use_current else None
     return Observer.design(plant, Ts=scenario.controller_period, omega_noise_std=max(n.omega_1_std, 1e-3),
-                           current_noise_std=max(n.torque_std, 0.05) * torque_scale)
+                           current_noise_std=current, friction_rate_std=o.friction_rate_std * torque_scale)

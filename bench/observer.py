@@ -44,6 +44,7 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
+from .controller import sampled_gains
 from .errors import ScenarioError, SimulationError
 from .linear_model import PLANT_STATES, plant_matrices
 
@@ -289,8 +290,11 @@ def closed_loop_with_observer(observer, r, load_damping: float, with_current: bo
 
         y_k      = [omega_1, T_el](t_k) + v_k                         (v_k: sensor noise)
         xhat_k   = (I - L C)(A_d xhat_{k-1} + b_d T_ref_{k-1}) + L y_k   (Observer.update)
-        T_ref_k  = -r_1..4 xhat_k[:4] - r_5 x_PI_k                       (StateFeedbackPI.step)
-        x_PI_k+1 = x_PI_k - Ts xhat_k[omega_1]                           (forward Euler, as the controller)
+        T_ref_k  = -k_1..4 xhat_k[:4] - k_5 x_PI_k                       (StateFeedbackPI.step)
+        x_PI_k+1 = x_PI_k - Ts xhat_k[omega_1]
+
+    with k = ``bench.controller.sampled_gains(r, Ts)``: the controller's trapezoidal integrator is this
+    running sum with its half-period term folded into the motor-speed gain.
 
     Loop state s_k = [x_k (4), xhat_{k-1} (6 with current, else 5: T_conv is then a held constant),
     T_ref_{k-1}, x_PI_k]; s_{k+1} = M s_k + N v_k, with N's columns for the omega_1 noise and (with
@@ -308,6 +312,7 @@ def closed_loop_with_observer(observer, r, load_damping: float, with_current: bo
     r = np.asarray(r, dtype=float)
     if r.shape != (5,) or not np.all(np.isfinite(r)):
         raise ScenarioError(f"closed loop: r must be 5 finite gains, got {r.tolist()}")
+    r = np.asarray(sampled_gains(r, Ts))
     n_y = C.shape[0]
     C_plant = np.zeros((n_y, 4))  # what the sensors see of the true plant state
     C_plant[0, _OMEGA_1] = 1.0

@@ -62,6 +62,12 @@ class NoiseSettings:
 
 
 @dataclass(frozen=True)
+class ObserverSettings:
+    friction_rate_std: float = 5.0  # Nm/sqrt(s): random-walk intensity of the bit friction in the Kalman design
+    use_current: bool = True        # correct with the measured air-gap torque (motor current * k_t) too
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     description: str = ""
@@ -76,6 +82,7 @@ class Scenario:
     adaptive: AdaptiveSettings = field(default_factory=AdaptiveSettings)
     estimation: str = "full-state"
     noise: NoiseSettings = field(default_factory=NoiseSettings)
+    observer: ObserverSettings = field(default_factory=ObserverSettings)
     speed_limit: float = 200.0    # rad/s: |omega| beyond this is a diverging run
     source: str = ""
 
@@ -147,7 +154,7 @@ def parse_scenario(doc: dict, name: str = "scenario", source: str = "<dict>", ro
                    plant_names=None) -> Scenario:
     """Validate a scenario document; ``rock_names``/``plant_names`` (if given) check the references."""
     top = ("name", "description", "duration", "controller_period", "plant_step", "plant", "setpoint",
-           "formation", "controller", "adaptive", "estimation", "noise", "speed_limit")
+           "formation", "controller", "adaptive", "estimation", "noise", "observer", "speed_limit")
     _check_keys(doc, top, source)
     duration = _num(doc, "duration", 50.0, source, positive=True)
     period = _num(doc, "controller_period", 0.01, source, positive=True)
@@ -263,13 +270,20 @@ def parse_scenario(doc: dict, name: str = "scenario", source: str = "<dict>", ro
         raise ScenarioError(f"{_where(source, 'noise.seed')} must be an integer")
     noise = NoiseSettings(omega_1_std=_num(n, "omega_1_std", 0.0, source, "noise.", non_negative=True),
                           torque_std=_num(n, "torque_std", 0.0, source, "noise.", non_negative=True), seed=seed)
+    o = _table(doc, "observer", source)
+    _check_keys(o, ObserverSettings.__dataclass_fields__, source, "observer.")
+    use_current = o.get("use_current", True)
+    if not isinstance(use_current, bool):
+        raise ScenarioError(f"{_where(source, 'observer.use_current')} must be true or false")
+    observer = ObserverSettings(friction_rate_std=_num(o, "friction_rate_std", 5.0, source, "observer.", positive=True),
+                                use_current=use_current)
     desc = doc.get("description", "")
     if not isinstance(desc, str):
         raise ScenarioError(f"{_where(source, 'description')} must be a string")
     return Scenario(name=str(doc.get("name", name)), description=desc, duration=duration,
                     controller_period=period, plant_step=plant_step, plant=plant, omega_ref_initial=initial,
                     setpoint=tuple(changes), formation=tuple(layers), controller=controller, adaptive=adaptive,
-                    estimation=estimation, noise=noise,
+                    estimation=estimation, noise=noise, observer=observer,
                     speed_limit=_num(doc, "speed_limit", 200.0, source, positive=True), source=source)
 
 
