@@ -120,7 +120,9 @@ def run(scenario, db=None, plant=None, progress: bool | None = None) -> Simulati
     t_ref_buf = (ctypes.c_double * 1)()
     fric_buf = (ctypes.c_double * 4)()
     rec_address, row_bytes, n_out = rec.ctypes.data, rec.strides[0], len(FMU_OUTPUTS)
-    rec_flat = memoryview(rec).cast("B").cast("d")  # fast scalar reads of the row the FMU just wrote
+    rec_flat = memoryview(rec).cast("B").cast("d")
+    # Python floats in the loop: arithmetic on numpy scalars costs several times more
+    omega_ref_list, noise_omega_list, noise_torque_list = omega_ref.tolist(), noise_omega.tolist(), noise_torque.tolist()  # fast scalar reads of the row the FMU just wrote
     # per-tick controller signals known only inside the loop (list appends are the cheapest record)
     T_ref_log, T_fric_est_log = [], []
     log_T_ref, log_T_fric_est = T_ref_log.append, T_fric_est_log.append
@@ -160,9 +162,9 @@ def run(scenario, db=None, plant=None, progress: bool | None = None) -> Simulati
         if not (abs(w1) < speed_limit and abs(w2) < speed_limit):
             fail(f"run diverged at t = {t:g} s: omega_1 = {w1:g}, omega_2 = {w2:g} rad/s (speed_limit "
                  f"{speed_limit:g} rad/s; controller {scenario.controller.kind}, vector {active})", i + 1, k)
-        w1_meas = w1 + noise_omega[k]
-        Tel_meas = Tel + noise_torque[k]
-        w_ref = omega_ref[k]
+        w1_meas = w1 + noise_omega_list[k]
+        Tel_meas = Tel + noise_torque_list[k]
+        w_ref = omega_ref_list[k]
         T_ref = stack.step(t, w_ref, w1_meas, Tel_meas, (w1, w2, dphi, Tel, T12, a2))
         if observer is not None:
             est = stack.estimate
