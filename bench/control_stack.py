@@ -123,4 +123,7 @@ def make_observer(scenario, plant, torque_scale: float = 1.0):
     # friction's random-walk intensity scales with the torques
     current = max(n.torque_std, 0.05) * torque_scale if o.use_current else None
     return Observer.design(plant, Ts=scenario.controller_period, omega_noise_std=max(n.omega_1_std, 1e-3),
-                           current_noise_std=current, friction_rate_std=o.friction_rate_std * torque_scale)
+                           current_noise_std=current, friction_rate_std=o.friction_rate_std * torque_scale,
+                           friction_accel_std=(None if o.friction_accel_std is None
+                                               else o.friction_accel_std * torque_scale),
+                           converter_offset_rate_std=o.converter_offset_rate_std * torque_scale)

@@ -50,8 +50,9 @@ from .linear_model import PLANT_STATES, plant_matrices
 
 OBSERVER_STATES = PLANT_STATES + ("T_fric",)
 _OMEGA_1, _T_EL = OBSERVER_STATES.index("omega_1"), OBSERVER_STATES.index("T_el")
-_T_CONV = len(OBSERVER_STATES)  # index of the converter torque error in the internal state
-N = len(OBSERVER_STATES) + 1
+_T_FRIC = OBSERVER_STATES.index("T_fric")
+# Internal state: OBSERVER_STATES, then (ramp friction model only) the friction rate T_fric' [Nm/s], then
+# the converter torque error T_conv, always last.
 
 # Default random-walk intensities of the model's unknown torques [Nm/sqrt(s)]. The friction one sets the
 # filter's speed against its noise: with 0.01 rad/s encoder noise a 7.45 Nm layer step is followed to
@@ -60,7 +61,7 @@ N = len(OBSERVER_STATES) + 1
 # persistent converter torque error (gain or offset); they matter only with the current measured.
 DEFAULT_FRICTION_RATE_STD = 5.0
 DEFAULT_CONVERTER_TORQUE_STD = 0.1
-DEFAULT_CONVERTER_OFFSET_RATE_STD = 0.2
+DEFAULT_CONVERTER_OFFSET_RATE_STD = 0.02
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,7 @@ class Estimate:
     T_12: float
     alpha_2: float
     T_conv: float = 0.0  # converter torque error [Nm]: T_el settles at T_ref + T_conv (0 without current)
+    T_fric_rate: float = 0.0  # [Nm/s], estimated by the friction ramp model only
 
     def state_vector(self) -> np.ndarray:
         """[omega_1, omega_2, delta_phi, T_el] in ``bench.linear_model.PLANT_STATES`` order."""
@@ -84,15 +86,19 @@ class Estimate:
         return asdict(self)
 
 
-def observer_model(plant):
-    """Continuous-time (A, b) of the internal 6-state model [OBSERVER_STATES..., T_conv]; b is the input
-    vector of T_ref. T_fric and T_conv are held constant by the model."""
-    A_s, b_s, e_s, _ = plant_matrices(plant, load_damping=0.0)
-    A = np.zeros((N, N))
+def observer_model(plant, friction_ramp: bool = False, friction_slope: float = 0.0):
+    """Continuous-time (A, b) of the internal model [OBSERVER_STATES..., (T_fric_rate,) T_conv]; b is the
+    input vector of T_ref. T_conv is held constant by the model; T_fric too, or with ``friction_ramp``
+    it changes at the rate T_fric_rate, which is held constant (the friction ramps)."""
+    A_s, b_s, e_s, _ = plant_matrices(plant, load_damping=friction_slope)
+    n = len(OBSERVER_STATES) + 1 + int(friction_ramp)
+    A = np.zeros((n, n))
     A[:4, :4] = A_s
-    A[:4, 4] = e_s  # T_fric acts like the bit disturbance torque T_dist
-    A[:4, _T_CONV] = b_s  # the converter error adds to the command
-    b = np.append(b_s, [0.0, 0.0])
+    A[:4, _T_FRIC] = e_s  # T_fric acts like the bit disturbance torque T_dist
+    A[:4, -1] = b_s  # the converter error T_conv adds to the command
+    if friction_ramp:
+        A[_T_FRIC, _T_FRIC + 1] = 1.0
+    b = np.append(b_s, np.zeros(n - 4))
     return A, b
 
 
@@ -106,10 +112,10 @@ def discretise_zoh(A, b, Ts: float):
     return Md[:n, :n], Md[:n, n]
 
 
-def measurement_matrix(with_current: bool) -> np.ndarray:
-    """Rows measuring omega_1 and, with the current, T_el (over the internal 6-state vector)."""
+def measurement_matrix(with_current: bool, n: int) -> np.ndarray:
+    """Rows measuring omega_1 and, with the current, T_el (over an n-state internal vector)."""
     rows = [_OMEGA_1, _T_EL] if with_current else [_OMEGA_1]
-    C = np.zeros((len(rows), N))
+    C = np.zeros((len(rows), n))
     C[np.arange(len(rows)), rows] = 1.0
     return C
 
@@ -158,9 +164,12 @@ class Observer:
     def __init__(self, plant, Ts: float, A_d, b_d, gains: dict, posterior_covariance: dict | None = None):
         self.plant = plant
         self.Ts = Ts
-        self.A_d, self.b_d = A_d, b_d  # internal 6-state model [OBSERVER_STATES..., T_conv]
+        self.A_d, self.b_d = A_d, b_d  # internal model [OBSERVER_STATES..., (T_fric_rate,) T_conv]
+        self.n_states = len(A_d)
+        self.friction_ramp = self.n_states > len(OBSERVER_STATES) + 1
         self.gains = gains  # {False: L for omega_1 only, True: L for omega_1 and T_el} (True optional)
         self.posterior_covariance = posterior_covariance or {}
+        self.friction_slope = 0.0
         self.reset()
 
     @classmethod
@@ -169,6 +178,7 @@ class Observer:
                friction_rate_std: float = DEFAULT_FRICTION_RATE_STD,
                converter_torque_std: float = DEFAULT_CONVERTER_TORQUE_STD,
                converter_offset_rate_std: float = DEFAULT_CONVERTER_OFFSET_RATE_STD,
+               friction_accel_std: float | None = None, friction_slope: float = 0.0,
                poles=None) -> "Observer":
         """Design from the plant parameters at the controller period ``Ts`` [s] (default plant.tau_pc).
 
@@ -181,36 +191,48 @@ class Observer:
         ``converter_offset_rate_std`` [Nm/sqrt(s)]: random-walk intensity of the converter's persistent
         torque error T_conv, estimated only with the current measured.
 
+        ``friction_accel_std`` [Nm/s/sqrt(s)]: None (default) = the friction is a random walk; a number =
+        the ramp model, T_fric' = T_fric_rate (+ the friction_rate_std noise) with T_fric_rate a random
+        walk of this intensity, which follows a friction ramp without steady lag.
+
         Pole placement: ``poles`` = five continuous-time error eigenvalues [1/s] of the omega_1-only
         observer; the noise arguments are then not used and current samples are not accepted.
         """
         Ts = _positive(plant.tau_pc if Ts is None else Ts, "Ts")
-        A_d, b_d = discretise_zoh(*observer_model(plant), Ts)
+        ramp = friction_accel_std is not None
         if poles is not None:
+            if ramp:
+                raise ScenarioError("observer: the friction ramp model needs the Kalman design (no poles=)")
+            A_d, b_d = discretise_zoh(*observer_model(plant), Ts)
             if len(poles) != len(OBSERVER_STATES):
                 raise ScenarioError(f"observer: need {len(OBSERVER_STATES)} poles, got {len(poles)}")
             n = len(OBSERVER_STATES)
-            L = placed_gain(A_d[:n, :n], measurement_matrix(False)[:, :n], poles, Ts)
+            L = placed_gain(A_d[:n, :n], measurement_matrix(False, n), poles, Ts)
             return cls(plant, Ts, A_d, b_d, {False: np.vstack([L, np.zeros((1, 1))])})
+        A_d, b_d = discretise_zoh(*observer_model(plant, ramp, friction_slope), Ts)
+        n_all = len(A_d)
 
         if omega_noise_std is None:
             raise ScenarioError("observer: omega_noise_std is required for the Kalman design (or give poles=)")
         omega_var = _positive(omega_noise_std, "omega_noise_std") ** 2
         # Random walks sampled at Ts: the increments per period have variance intensity^2 * Ts.
-        Q = np.zeros((N, N))
+        Q = np.zeros((n_all, n_all))
         Q[_T_EL, _T_EL] = _positive(converter_torque_std, "converter_torque_std", allow_zero=True) ** 2 * Ts
-        Q[4, 4] = _positive(friction_rate_std, "friction_rate_std") ** 2 * Ts
-        Q[_T_CONV, _T_CONV] = _positive(converter_offset_rate_std, "converter_offset_rate_std") ** 2 * Ts
+        Q[_T_FRIC, _T_FRIC] = _positive(friction_rate_std, "friction_rate_std") ** 2 * Ts
+        if ramp:
+            Q[_T_FRIC + 1, _T_FRIC + 1] = _positive(friction_accel_std, "friction_accel_std") ** 2 * Ts
+        Q[-1, -1] = _positive(converter_offset_rate_std, "converter_offset_rate_std") ** 2 * Ts
         gains, covariance = {}, {}
         # omega_1 only: T_conv is not detectable (at steady state it looks like friction), so it is left out
         # of this design: its gain row is zero and it keeps its last value.
-        n = len(OBSERVER_STATES)
-        L, P = kalman_gain(A_d[:n, :n], measurement_matrix(False)[:, :n], Q[:n, :n], np.array([[omega_var]]))
+        n = n_all - 1
+        L, P = kalman_gain(A_d[:n, :n], measurement_matrix(False, n), Q[:n, :n], np.array([[omega_var]]))
         gains[False], covariance[False] = np.vstack([L, np.zeros((1, 1))]), P
         if current_noise_std is not None:
             R = np.diag([omega_var, _positive(current_noise_std, "current_noise_std") ** 2])
-            gains[True], covariance[True] = kalman_gain(A_d, measurement_matrix(True), Q, R)
+            gains[True], covariance[True] = kalman_gain(A_d, measurement_matrix(True, n_all), Q, R)
         observer = cls(plant, Ts, A_d, b_d, gains, covariance)
+        observer.friction_slope = float(friction_slope)
         observer._check_stable()
         return observer
 
@@ -221,22 +243,27 @@ class Observer:
                 raise ScenarioError(f"observer: error dynamics unstable (spectral radius {radius:.6g})")
 
     def error_eigenvalues(self, with_current: bool = False) -> np.ndarray:
-        """Discrete eigenvalues of the estimation error e_k = (I - L C) A_d e_{k-1} (5 without current: the
-        held T_conv is a known input there; 6 with)."""
-        n = N if with_current else len(OBSERVER_STATES)
-        L, C = self.gains[with_current][:n], measurement_matrix(with_current)[:, :n]
+        """Discrete eigenvalues of the estimation error e_k = (I - L C) A_d e_{k-1} (without current all
+        but the held T_conv, a known input there)."""
+        n = self.n_states if with_current else self.n_states - 1
+        L, C = self.gains[with_current][:n], measurement_matrix(with_current, n)
         return np.linalg.eigvals((np.eye(n) - L @ C) @ self.A_d[:n, :n])
 
     def steady_state_std(self, with_current: bool = False) -> dict:
         """Design standard deviation of each state's estimation error (Kalman design only)."""
         P = self.posterior_covariance[with_current]
-        return dict(zip(OBSERVER_STATES + ("T_conv",), np.sqrt(np.clip(np.diag(P), 0.0, None))))
+        return dict(zip(self.internal_states(), np.sqrt(np.clip(np.diag(P), 0.0, None))))
+
+    def internal_states(self) -> tuple:
+        """Names of the internal state vector ``x``."""
+        return OBSERVER_STATES + (("T_fric_rate",) if self.friction_ramp else ()) + ("T_conv",)
 
     def reset(self, omega_1: float = 0.0, omega_2: float | None = None, delta_phi: float = 0.0,
-              T_el: float = 0.0, T_fric: float = 0.0, T_conv: float = 0.0):
-        """Set the prior for the first sample; omega_2 defaults to omega_1."""
+              T_el: float = 0.0, T_fric: float = 0.0, T_conv: float = 0.0, T_fric_rate: float = 0.0):
+        """Set the prior for the first sample; omega_2 defaults to omega_1 (T_fric_rate: ramp model only)."""
         omega_2 = omega_1 if omega_2 is None else omega_2
-        self._x = np.array([omega_1, omega_2, delta_phi, T_el, T_fric, T_conv], dtype=float)
+        rate = [T_fric_rate] if self.friction_ramp else []
+        self._x = np.array([omega_1, omega_2, delta_phi, T_el, T_fric, *rate, T_conv], dtype=float)
         self._started = False
 
     def update(self, omega_1_measured: float, T_ref_applied: float | None,
@@ -260,17 +287,20 @@ class Observer:
         y = [omega_1_measured, T_el_measured] if with_current else [omega_1_measured]
         if with_current and not math.isfinite(T_el_measured):
             raise SimulationError(f"observer: T_el_measured is not finite ({T_el_measured!r})")
-        C = measurement_matrix(with_current)
+        C = measurement_matrix(with_current, self.n_states)
         self._x = self._x + self.gains[with_current] @ (np.asarray(y, dtype=float) - C @ self._x)
         self._started = True
         return self.estimate()
 
     def estimate(self) -> Estimate:
         """The current estimate, with shaft torque and bit acceleration from the model."""
-        omega_1, omega_2, delta_phi, T_el, T_fric, T_conv = (float(v) for v in self._x)
+        omega_1, omega_2, delta_phi, T_el, T_fric = (float(v) for v in self._x[:_T_FRIC + 1])
+        T_fric_rate = float(self._x[_T_FRIC + 1]) if self.friction_ramp else 0.0
+        T_fric += self.friction_slope * omega_2
         T_12 = self.plant.c_12 * delta_phi + self.plant.d_12 * (omega_1 - omega_2)
         return Estimate(omega_1=omega_1, omega_2=omega_2, delta_phi=delta_phi, T_el=T_el, T_fric=T_fric,
-                        T_12=T_12, alpha_2=(T_12 - T_fric) / self.plant.J_L, T_conv=T_conv)
+                        T_12=T_12, alpha_2=(T_12 - T_fric) / self.plant.J_L, T_conv=float(self._x[-1]),
+                        T_fric_rate=T_fric_rate)
 
     @property
     def x(self) -> np.ndarray:
@@ -306,8 +336,8 @@ def closed_loop_with_observer(observer, r, load_damping: float, with_current: bo
     A_s, b_s, _, _ = plant_matrices(plant, load_damping)
     Phi, Gamma = discretise_zoh(A_s, b_s, Ts)
     # without current T_conv is a held constant (gain row zero): an input, not part of the loop
-    n_obs = N if with_current else len(OBSERVER_STATES)
-    L, C = observer.gains[with_current][:n_obs], measurement_matrix(with_current)[:, :n_obs]
+    n_obs = observer.n_states if with_current else observer.n_states - 1
+    L, C = observer.gains[with_current][:n_obs], measurement_matrix(with_current, n_obs)
     A_d, b_d = observer.A_d[:n_obs, :n_obs], observer.b_d[:n_obs]
     r = np.asarray(r, dtype=float)
     if r.shape != (5,) or not np.all(np.isfinite(r)):

@@ -65,6 +65,8 @@ class NoiseSettings:
 class ObserverSettings:
     friction_rate_std: float = 5.0  # Nm/sqrt(s): random-walk intensity of the bit friction in the Kalman design
     use_current: bool = True        # correct with the measured air-gap torque (motor current * k_t) too
+    friction_accel_std: float | None = None  # Nm/s/sqrt(s): set = ramp friction model (friction-rate state)
+    converter_offset_rate_std: float = 0.02  # Nm/sqrt(s): random-walk intensity of the converter torque error
 
 
 @dataclass(frozen=True)
@@ -276,7 +278,11 @@ def parse_scenario(doc: dict, name: str = "scenario", source: str = "<dict>", ro
     if not isinstance(use_current, bool):
         raise ScenarioError(f"{_where(source, 'observer.use_current')} must be true or false")
     observer = ObserverSettings(friction_rate_std=_num(o, "friction_rate_std", 5.0, source, "observer.", positive=True),
-                                use_current=use_current)
+                                use_current=use_current,
+                                friction_accel_std=_num(o, "friction_accel_std", None, source, "observer.",
+                                                        positive=True),
+                                converter_offset_rate_std=_num(o, "converter_offset_rate_std", 0.02, source,
+                                                               "observer.", positive=True))
     desc = doc.get("description", "")
     if not isinstance(desc, str):
         raise ScenarioError(f"{_where(source, 'description')} must be a string")
