@@ -86,11 +86,11 @@ class Estimate:
         return asdict(self)
 
 
-def observer_model(plant, friction_ramp: bool = False, friction_slope: float = 0.0):
+def observer_model(plant, friction_ramp: bool = False):
     """Continuous-time (A, b) of the internal model [OBSERVER_STATES..., (T_fric_rate,) T_conv]; b is the
     input vector of T_ref. T_conv is held constant by the model; T_fric too, or with ``friction_ramp``
     it changes at the rate T_fric_rate, which is held constant (the friction ramps)."""
-    A_s, b_s, e_s, _ = plant_matrices(plant, load_damping=friction_slope)
+    A_s, b_s, e_s, _ = plant_matrices(plant, load_damping=0.0)
     n = len(OBSERVER_STATES) + 1 + int(friction_ramp)
     A = np.zeros((n, n))
     A[:4, :4] = A_s
@@ -169,7 +169,6 @@ class Observer:
         self.friction_ramp = self.n_states > len(OBSERVER_STATES) + 1
         self.gains = gains  # {False: L for omega_1 only, True: L for omega_1 and T_el} (True optional)
         self.posterior_covariance = posterior_covariance or {}
-        self.friction_slope = 0.0
         self.reset()
 
     @classmethod
@@ -178,8 +177,7 @@ class Observer:
                friction_rate_std: float = DEFAULT_FRICTION_RATE_STD,
                converter_torque_std: float = DEFAULT_CONVERTER_TORQUE_STD,
                converter_offset_rate_std: float = DEFAULT_CONVERTER_OFFSET_RATE_STD,
-               friction_accel_std: float | None = None, friction_slope: float = 0.0,
-               poles=None) -> "Observer":
+               friction_accel_std: float | None = None, poles=None) -> "Observer":
         """Design from the plant parameters at the controller period ``Ts`` [s] (default plant.tau_pc).
 
         Kalman (default): ``omega_noise_std`` [rad/s] is the standard deviation of one omega_1 sample
@@ -209,7 +207,7 @@ class Observer:
             n = len(OBSERVER_STATES)
             L = placed_gain(A_d[:n, :n], measurement_matrix(False, n), poles, Ts)
             return cls(plant, Ts, A_d, b_d, {False: np.vstack([L, np.zeros((1, 1))])})
-        A_d, b_d = discretise_zoh(*observer_model(plant, ramp, friction_slope), Ts)
+        A_d, b_d = discretise_zoh(*observer_model(plant, ramp), Ts)
         n_all = len(A_d)
 
         if omega_noise_std is None:
@@ -232,7 +230,6 @@ class Observer:
             R = np.diag([omega_var, _positive(current_noise_std, "current_noise_std") ** 2])
             gains[True], covariance[True] = kalman_gain(A_d, measurement_matrix(True, n_all), Q, R)
         observer = cls(plant, Ts, A_d, b_d, gains, covariance)
-        observer.friction_slope = float(friction_slope)
         observer._check_stable()
         return observer
 
@@ -296,7 +293,6 @@ class Observer:
         """The current estimate, with shaft torque and bit acceleration from the model."""
         omega_1, omega_2, delta_phi, T_el, T_fric = (float(v) for v in self._x[:_T_FRIC + 1])
         T_fric_rate = float(self._x[_T_FRIC + 1]) if self.friction_ramp else 0.0
-        T_fric += self.friction_slope * omega_2
         T_12 = self.plant.c_12 * delta_phi + self.plant.d_12 * (omega_1 - omega_2)
         return Estimate(omega_1=omega_1, omega_2=omega_2, delta_phi=delta_phi, T_el=T_el, T_fric=T_fric,
                         T_12=T_12, alpha_2=(T_12 - T_fric) / self.plant.J_L, T_conv=float(self._x[-1]),
@@ -304,7 +300,7 @@ class Observer:
 
     @property
     def x(self) -> np.ndarray:
-        """Copy of the internal state estimate: OBSERVER_STATES, then T_conv."""
+        """Copy of the internal state estimate, named by ``internal_states()``."""
         return self._x.copy()
 
 
@@ -326,7 +322,8 @@ def closed_loop_with_observer(observer, r, load_damping: float, with_current: bo
     with k = ``bench.controller.sampled_gains(r, Ts)``: the controller's trapezoidal integrator is this
     running sum with its half-period term folded into the motor-speed gain.
 
-    Loop state s_k = [x_k (4), xhat_{k-1} (6 with current, else 5: T_conv is then a held constant),
+    Loop state s_k = [x_k (4), xhat_{k-1} (all internal states with current; without, T_conv is a held
+    constant and left out),
     T_ref_{k-1}, x_PI_k]; s_{k+1} = M s_k + N v_k, with N's columns for the omega_1 noise and (with
     current) the T_el noise. The loop is stable iff every
     |eig(M)| < 1; a k_F != 0 is a model error of the observer, so this is not eig(controller) plus

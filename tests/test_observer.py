@@ -415,3 +415,63 @@ def test_loop_noise_std_matches_a_monte_carlo_run_of_the_real_loop():
     measured = {"omega_1": xs[burn:, 0].std(), "omega_2": xs[burn:, 1].std(), "T_ref": T_refs[burn:].std()}
     for key, value in measured.items():
         assert value == pytest.approx(predicted[key], rel=0.15), key
+
+
+# ---------------------------------------------------------------- friction ramp model
+
+STICK_SLIP_DESIGN = dict(friction_rate_std=0.03, friction_accel_std=0.01, current_noise_std=0.5)
+
+
+def ramp_run(**design):
+    """Lightly damped plant at 2 rad/s, friction ramped at the stick-slip engagement's 5.52 Nm/s (27.6 Nm
+    in 5 s) for 15 s, noise-free, current measured exactly; returns (truth, est, rate estimates, ramp
+    rate, (ramp start, ramp end))."""
+    plant = load_plant("lightly-damped")
+    obs = Observer.design(plant, omega_noise_std=OMEGA_STD, **design)
+    n, k0, k1 = 2500, 200, 1700
+    T_fric = np.interp(np.arange(n), [k0, k1], [0.0, 3 * 27.6])
+    x0 = equilibrium(plant, 2.0, 0.0)
+    obs.reset(omega_1=2.0)
+    rates = []
+    update = obs.update
+
+    def recording_update(*args):
+        e = update(*args)
+        rates.append(e.T_fric_rate)
+        return e
+
+    obs.update = recording_update
+    truth, est = run_loop(plant, obs, T_fric, x0, omega_ref=2.0, current_std=0.0)
+    return truth, est, np.array(rates), 3 * 27.6 / ((k1 - k0) * plant.tau_pc), (k0, k1)
+
+
+def test_ramp_model_follows_a_friction_ramp_without_lag():
+    """A random walk lags a ramp by a constant error (type-1 tracking); with the friction-rate state the
+    ramp is a steady state of the model, so the error during the ramp goes to zero and the rate state
+    settles at the true slope (5.52 Nm/s)."""
+    walk, walk_est, walk_rates, rate, (k0, k1) = ramp_run(friction_rate_std=0.03, current_noise_std=0.5)
+    ramp, ramp_est, rates, _, _ = ramp_run(**STICK_SLIP_DESIGN)
+    assert not walk_rates.any()  # the random-walk model has no rate state
+    walk_err = walk_est[:, col("T_fric")] - walk[:, col("T_fric")]
+    ramp_err = ramp_est[:, col("T_fric")] - ramp[:, col("T_fric")]
+    late = slice(k1 - 50, k1)  # the last 0.5 s of the ramp
+    assert walk_err[late].max() < -5.0  # the random walk trails the ramp by several Nm
+    assert np.abs(ramp_err[late]).max() < 0.1 * np.abs(walk_err[late]).min()
+    assert rates[late] == pytest.approx(np.full(50, rate), rel=0.05)
+    # after the ramp the rate decays to zero and the friction settles at the new level
+    assert np.abs(ramp_err[-100:]).max() < 0.05 * 27.6  # 8 s after the ramp
+    assert np.abs(rates[-100:]).max() < 0.2 * rate  # measured 0.15: the rate state is the slow one
+
+
+def test_ramp_model_internal_state_and_bad_input():
+    plant = load_plant("lightly-damped")
+    obs = Observer.design(plant, omega_noise_std=OMEGA_STD, **STICK_SLIP_DESIGN)
+    assert obs.internal_states() == OBSERVER_STATES + ("T_fric_rate", "T_conv")
+    assert len(obs.x) == len(obs.A_d) == 7
+    # the rate state integrates into T_fric over one period: A_d[T_fric, T_fric_rate] = Ts
+    i = OBSERVER_STATES.index("T_fric")
+    assert obs.A_d[i, i + 1] == pytest.approx(plant.tau_pc, rel=1e-12)
+    with pytest.raises(ScenarioError, match="friction_accel_std"):
+        Observer.design(plant, omega_noise_std=OMEGA_STD, friction_accel_std=0.0)
+    with pytest.raises(ScenarioError, match="Kalman"):
+        Observer.design(plant, poles=[-8.0, -10.0, -12.0, -15.0, -20.0], friction_accel_std=0.01)
