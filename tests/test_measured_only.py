@@ -59,10 +59,12 @@ def test_stick_slip_damped_on_estimates_without_noise():
 
 
 def test_stick_slip_damped_on_estimates_with_realistic_noise():
-    """The bit stays free with sensor noise; its speed keeps a noise-driven ripple (measured seeds 1-3:
-    severity 0.07-0.09) an order of magnitude below the plain PI's stick-slip (about 1.2)."""
+    """The bit stays free with sensor noise; its speed keeps a small noise-driven ripple (measured seeds
+    1-3: severity 0.016-0.019, T_ref sd 5.9-6.3 Nm around the 27.6 Nm load) against the plain PI's
+    stick-slip (about 1.2)."""
     for seed in (1, 2):
         scenario, frame, _ = simulate("stick-slip", "measured-only", replace(REALISTIC_NOISE, seed=seed))
         sev, stuck_rows = _damped_after_engagement(scenario, frame)
-        assert sev < 0.15
+        assert sev < 0.05
         assert stuck_rows == 0
+        assert frame[frame.time > scenario.duration / 2].T_ref.std() < 15.0

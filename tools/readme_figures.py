@@ -71,16 +71,18 @@ def main():
 
     print("\n## full-state vs measured-only (noise 0.01 rad/s, 0.5 Nm; seeds 1-3)")
     print(f"{'scenario':<11} {'mode':<14} {'seed':>4} {'max dip':>8} {'max id':>7} {'severity':>8} {'stuck':>6} "
-          f"{'rms err':>8}")
+          f"{'rms err':>8} {'T_ref sd':>8}")
     for scenario in (paper, stick):
         cases = [("full-state", NoiseSettings())] + [("measured-only", NoiseSettings(0.01, 0.5, s)) for s in (1, 2, 3)]
         for mode, noise in cases:
             s = replace(scenario, estimation=mode, noise=noise)
             try:
-                k = summary_kpis(master.run(s, db=db, progress=False).frame, s)
+                frame = master.run(s, db=db, progress=False).frame
+                k = summary_kpis(frame, s)
+                ripple = frame[frame.time > s.duration / 2].T_ref.std()
                 print(f"{scenario.name:<11} {mode:<14} {noise.seed:>4} {k['max_speed_dip']:8.3f} "
                       f"{k['max_identification_delay']:7.3f} {k['max_stick_slip_severity']:8.4f} "
-                      f"{k['stuck_fraction']:6.3f} {k['rms_speed_error_in_contact']:8.3f}")
+                      f"{k['stuck_fraction']:6.3f} {k['rms_speed_error_in_contact']:8.3f} {ripple:8.2f}")
             except Exception as exc:  # a failed run is a result too
                 print(f"{scenario.name:<11} {mode:<14} {noise.seed:>4} failed: {exc}")
 
