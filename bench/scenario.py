@@ -152,6 +152,22 @@ def _check_keys(doc, allowed, source, prefix=""):
                             f"(known: {', '.join(sorted(allowed))})")
 
 
+def _array_of_tables(doc, key, prefix, required, optional, source):
+    """(field prefix, table) for each entry of the array of tables ``[[prefix key]]``, with its keys checked."""
+    entries = doc.get(key, [])
+    if not isinstance(entries, list):
+        raise ScenarioError(f"{_where(source, prefix + key)} must be an array of tables [[{prefix}{key}]]")
+    for i, entry in enumerate(entries):
+        p = f"{prefix}{key}[{i}]."
+        if not isinstance(entry, dict):
+            raise ScenarioError(f"{_where(source, p[:-1])} must be a table")
+        _check_keys(entry, (*required, *optional), source, p)
+        for name in required:
+            if name not in entry:
+                raise ScenarioError(f"{_where(source, p + name)} is missing")
+        yield p, entry
+
+
 def parse_scenario(doc: dict, name: str = "scenario", source: str = "<dict>", rock_names=None,
                    plant_names=None) -> Scenario:
     """Validate a scenario document; ``rock_names``/``plant_names`` (if given) check the references."""
@@ -175,17 +191,7 @@ def parse_scenario(doc: dict, name: str = "scenario", source: str = "<dict>", ro
     _check_keys(sp, ("initial", "change"), source, "setpoint.")
     initial = _num(sp, "initial", 0.0, source, "setpoint.")
     changes = []
-    raw_changes = sp.get("change", [])
-    if not isinstance(raw_changes, list):
-        raise ScenarioError(f"{_where(source, 'setpoint.change')} must be an array of tables [[setpoint.change]]")
-    for i, ch in enumerate(raw_changes):
-        p = f"setpoint.change[{i}]."
-        if not isinstance(ch, dict):
-            raise ScenarioError(f"{_where(source, p[:-1])} must be a table")
-        _check_keys(ch, ("time", "value", "ramp"), source, p)
-        for req in ("time", "value"):
-            if req not in ch:
-                raise ScenarioError(f"{_where(source, p + req)} is missing")
+    for p, ch in _array_of_tables(sp, "change", "setpoint.", ("time", "value"), ("ramp",), source):
         changes.append(SetpointChange(time=_num(ch, "time", 0, source, p, non_negative=True),
                                       value=_num(ch, "value", 0, source, p),
                                       ramp=_num(ch, "ramp", 0.0, source, p, non_negative=True)))
@@ -195,16 +201,7 @@ def parse_scenario(doc: dict, name: str = "scenario", source: str = "<dict>", ro
                                 "the previous change")
 
     layers = []
-    raw_layers = doc.get("formation", [])
-    if not isinstance(raw_layers, list):
-        raise ScenarioError(f"{_where(source, 'formation')} must be an array of tables [[formation]]")
-    for i, layer in enumerate(raw_layers):
-        p = f"formation[{i}]."
-        if not isinstance(layer, dict):
-            raise ScenarioError(f"{_where(source, p[:-1])} must be a table")
-        _check_keys(layer, ("start", "rock", "ramp"), source, p)
-        if "start" not in layer or "rock" not in layer:
-            raise ScenarioError(f"{_where(source, p + ('start' if 'start' not in layer else 'rock'))} is missing")
+    for p, layer in _array_of_tables(doc, "formation", "", ("start", "rock"), ("ramp",), source):
         rock = layer["rock"]
         if not isinstance(rock, str):
             raise ScenarioError(f"{_where(source, p + 'rock')} must be a rock name")
