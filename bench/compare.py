@@ -8,7 +8,6 @@ reported as such (with the time it failed) instead of stopping the comparison.
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import replace
 from pathlib import Path
 

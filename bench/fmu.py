@@ -8,7 +8,6 @@ Messages the FMU sends through the FMI logger are collected and attached to any 
 from __future__ import annotations
 
 import ctypes
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -133,6 +132,16 @@ class Slave:
         if key not in self._handle_cache:
             self._handle_cache[key] = Handle(self, key)
         return self._handle_cache[key]
+
+    def raw_functions(self):
+        """(fmi2GetReal, fmi2SetReal, fmi2DoStep) of this FMU with plain argument types, so a hot loop can pass
+        raw addresses (component, value-reference array, count, value buffer) without ctypes conversions."""
+        def raw(name, *argtypes):
+            address = ctypes.cast(getattr(self._lib, name), ctypes.c_void_p).value
+            return ctypes.CFUNCTYPE(ctypes.c_int, *argtypes)(address)
+        vp, size = ctypes.c_void_p, ctypes.c_size_t
+        return (raw("fmi2GetReal", vp, vp, size, vp), raw("fmi2SetReal", vp, vp, size, vp),
+                raw("fmi2DoStep", vp, ctypes.c_double, ctypes.c_double, ctypes.c_int))
 
     def do_step(self, h: float):
         """Advance by ``h`` seconds from the current time."""

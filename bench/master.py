@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from .adaptive import FALLBACK
-from .control_stack import ControlStack, controller_vectors, make_observer  # noqa: F401 (re-exported)
+from .control_stack import ControlStack
 from .errors import SimulationError
 from .fmu import Slave
 from .plant import load_plant
@@ -72,12 +72,6 @@ def friction_schedule(scenario, rocks_scaled: dict, h: float) -> dict:
     return schedule
 
 
-def _raw_function(lib, name, *argtypes):
-    """The FMU's C function with plain argument types, so the loop can pass raw addresses."""
-    address = ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
-    return ctypes.CFUNCTYPE(ctypes.c_int, *argtypes)(address)
-
-
 def run(scenario, db=None, plant=None, progress: bool | None = None) -> SimulationResult:
     """Simulate ``scenario``; returns the results or raises ``SimulationError`` with ``.partial`` set."""
     db = db or load_database()
@@ -110,13 +104,11 @@ def run(scenario, db=None, plant=None, progress: bool | None = None) -> Simulati
     active_vector = np.full(n_ticks, -1, dtype=np.int16)
 
     slave = Slave("DrillString", parameters=plant.as_parameters())
-    lib, component = slave._lib, slave._component
+    component = slave._component
     vr_out = (ctypes.c_uint * len(FMU_OUTPUTS))(*slave.value_references(FMU_OUTPUTS))
     vr_ref = (ctypes.c_uint * 1)(*slave.value_references(["T_ref"]))
     vr_fric = (ctypes.c_uint * 4)(*slave.value_references(FRICTION_INPUTS))
-    get_real = _raw_function(lib, "fmi2GetReal", ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
-    set_real = _raw_function(lib, "fmi2SetReal", ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
-    do_step = _raw_function(lib, "fmi2DoStep", ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+    get_real, set_real, do_step = slave.raw_functions()
     t_ref_buf = (ctypes.c_double * 1)()
     fric_buf = (ctypes.c_double * 4)()
     rec_address, row_bytes, n_out = rec.ctypes.data, rec.strides[0], len(FMU_OUTPUTS)

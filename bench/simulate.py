@@ -19,7 +19,7 @@ from .kpi import summary_kpis
 from . import master
 from .output import default_run_dir, run_folder, versions, write_json, write_parquet
 from .rocks import load_database
-from .scenario import load_scenario, scenario_path
+from .scenario import load_scenario
 
 
 def configure_parser(parser):

@@ -73,11 +73,8 @@ def run_simulate_fmu(scenario, db, plant, stop_time=None):
 def run_raw(scenario, db, plant):
     """The floor: ctypes calls only, constant torque, the same outputs read every step."""
     slave = Slave("DrillString", parameters=plant.as_parameters())
-    lib, c = slave._lib, slave._component
-    fn = lambda name, *a: ctypes.CFUNCTYPE(ctypes.c_int, *a)(ctypes.cast(getattr(lib, name), ctypes.c_void_p).value)  # noqa
-    get = fn("fmi2GetReal", ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
-    set_ = fn("fmi2SetReal", ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
-    step = fn("fmi2DoStep", ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+    c = slave._component
+    get, set_, step = slave.raw_functions()  # the same raw calls the master makes
     vr_out = (ctypes.c_uint * len(OUTPUTS))(*slave.value_references(OUTPUTS))
     vr_ref = (ctypes.c_uint * 1)(*slave.value_references(["T_ref"]))
     out = (ctypes.c_double * len(OUTPUTS))()

@@ -167,7 +167,6 @@ def test_drive_fault_ends_in_quick_stop_with_log_intact(bus_cfg, tmp_path):
 
 def test_ctrl_c_ends_in_quick_stop_then_disable_with_log_intact(bus_cfg, tmp_path):
     cfg, recorder = bus_cfg
-    state = {}
 
     def controller(t, fb):
         if t >= 0.3:

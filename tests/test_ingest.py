@@ -15,7 +15,7 @@ import pytest
 
 from bench import cli
 from bench.errors import DatabaseError, IngestError
-from bench.ingest import (PlateauSettings, find_plateaus, fit_run, fit_stribeck, friction_points, read_run,
+from bench.ingest import (find_plateaus, fit_run, fit_stribeck, friction_points, read_run,
                           stribeck)
 from bench.rockdb_write import add_rock, toml_value, updated_text
 from bench.rocks import Rock, load_database, parse_database

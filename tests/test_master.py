@@ -14,7 +14,7 @@ from bench.errors import SimulationError
 from bench.kpi import layer_change_kpis, severity, summary_kpis
 from bench.plant import load_plant
 from bench.rocks import load_database
-from bench.scenario import Layer, SetpointChange, load_scenario, parse_scenario
+from bench.scenario import Layer, load_scenario, parse_scenario
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,6 @@ partial results of a failed run."""
 import json
 
 import pandas as pd
-import pytest
 
 from bench.cli import main
 
