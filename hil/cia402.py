@@ -96,6 +96,7 @@ class CiA402Drive(Drive):
         self.settings = settings = rig.drive
         self.bringup_timeout_s = bringup_timeout_s
         self.network = canopen.Network(bus)
+        self.network.NOTIFIER_CYCLE = 0.1      # receive timeout: close() waits for it (canopen: 1 s)
         self.network.connect()
         self._bus_error = None
         assert self.network.notifier is not None   # connect() started it

@@ -32,7 +32,7 @@ def recorded_virtual_bus():
     cfg = {"interface": "virtual", "channel": f"t-{uuid.uuid4().hex}"}
     bus = open_bus(cfg)
     recorder = FrameRecorder()
-    notifier = can.Notifier(bus, [recorder])
+    notifier = can.Notifier(bus, [recorder], timeout=0.05)   # stop() waits for a receive timeout
     try:
         yield cfg, recorder
     finally:

@@ -289,6 +289,7 @@ def test_fault_reset_after_heartbeat_loss_needs_the_heartbeat_back_and_a_rising_
 def test_basenode402_brings_the_drive_up_and_resets_it_from_a_fault(rig):
     _, drive, cfg = rig
     network = canopen.Network(open_bus(cfg))
+    network.NOTIFIER_CYCLE = 0.05      # disconnect() waits for one receive timeout (canopen: 1 s)
     network.connect()
     node = BaseNode402(NODE, str(RIG.drive.eds_path))
     network.add_node(node)

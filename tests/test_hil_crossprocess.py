@@ -153,7 +153,7 @@ def test_three_sigints_within_50_ms_and_one_in_the_post_processing_disable_the_d
     rig = load_rig("paper-rig")
     bus = open_bus(loopback)                 # hears every frame of the master and of the drive process
     recorder = FrameRecorder()
-    notifier = can.Notifier(bus, [recorder])
+    notifier = can.Notifier(bus, [recorder], timeout=0.05)   # stop() waits for a receive timeout
     out = tmp_path / "run"
     hil = drillbench("hil", "--bus", str(loopback), "--duration", "30", "--out", str(out), "--json")
     try:
