@@ -694,8 +694,8 @@ def _run_session(kind, out, stem, sidecar, programme, rig, bus_cfg, emulated, co
                             duration_s=1.5 * programme.duration_s / compression + 2.0,
                             log_path=cycle_log, monitor=loop_monitor,
                             # free-running: a sample is awaited up to the drive's own SYNC timeout
-                            **({} if clock is None else
-                               {"clock": clock, "feedback_timeout_s": COMPRESSED_WATCHDOG_S}))
+                            # (the clock's feedback_timeout_s)
+                            clock=clock)
         finally:
             gc.unfreeze()              # this run's heap is ordinary garbage-collected memory again
             with signals.polled():     # the wind-up: a stop request now is taken by run_campaign

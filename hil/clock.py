@@ -14,7 +14,8 @@ construction (the feedback latency stays a wall-time figure).
 
 Contract of a loop clock: ``now() -> float`` [s], ``sleep_until(deadline)`` (returns when ``now()``
 has reached ``deadline``), ``stamp(t_sync) -> float``, the clock's time of a SYNC the drive stamped
-``t_sync`` [s, time.monotonic()].
+``t_sync`` [s, time.monotonic()], and ``feedback_timeout_s``, how long a cycle waits for its sample [s,
+wall time].
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ class FreeRunningClock:
     """Virtual time [s] that only waits advance: ``sleep_until(d)`` jumps to ``d`` (never backwards)."""
 
     virtual = True
+    #: how long a cycle waits for its sample [s] (wall time): the emulated drives' own SYNC and connection
+    #: timeouts, beyond which the drive stops anyway; a sample lost for longer is a missed one
+    feedback_timeout_s = 0.25
 
     def __init__(self, start_s: float = 0.0):
         self._t = float(start_s)

@@ -109,7 +109,8 @@ def run_loop(drive: Drive, controller, safety: Safety, *, period_s: float, durat
     log_path : str or Path
         The cycle log (CSV, written line by line).
     feedback_timeout_s : float, optional
-        How long a cycle waits for its sample (default 0.6 periods).
+        How long a cycle waits for its sample [s] (default 0.6 periods; on a virtual clock its
+        ``feedback_timeout_s``).
     monitor : LoopMonitor, optional
         An observer of the run (``hil.liveview.LiveState``): ``publish(record)`` every cycle (a dict of
         the cycle's values; must be O(1) and never block), ``finish(report)`` at the end, and polled with
@@ -141,7 +142,8 @@ def run_loop(drive: Drive, controller, safety: Safety, *, period_s: float, durat
     """
     if clock is not None and drive.clocks_loop:
         raise ValueError(f"{type(drive).__name__} starts each cycle with its own sample: it cannot run on a virtual clock")
-    feedback_timeout_s = 0.6 * period_s if feedback_timeout_s is None else feedback_timeout_s
+    if feedback_timeout_s is None:
+        feedback_timeout_s = 0.6 * period_s if clock is None else clock.feedback_timeout_s
     controller = as_loop_controller(controller)
     extra = tuple(controller.log_columns)
     result = LoopResult(log_path=Path(log_path))

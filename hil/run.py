@@ -31,7 +31,8 @@ from bench.util.validate import check_number
 
 from . import rt
 from .bus import load_bus_config, open_bus
-from .drive import open_drive
+from .clock import FreeRunningClock
+from .drive import drive_class, open_drive
 from .errors import HilError
 from .loop_controller import ScenarioLoopController, as_loop_controller
 from .realtime import run_loop
@@ -153,7 +154,7 @@ def check_run_options(rig, *, duration_s, watchdog_cycles, out, force) -> tuple[
 def hil_run(*, scenario=DEFAULT_SCENARIO, bus="virtual", rig="paper-rig", duration_s=None, out_dir=None,
             rocks=None, plant="auto", controller=None, watchdog_cycles=None, emulate=None, on_ready=None,
             make_plots=True, force=False, predictor=True, on_log=None, monitor=None, realtime=False,
-            rt_priority=rt.DEFAULT_PRIORITY, cpu=None) -> dict:
+            rt_priority=rt.DEFAULT_PRIORITY, cpu=None, virtual_clock=False) -> dict:
     """One HIL run; returns its summary (``bench.sim.record.RunRecord.summary``, as written to
     ``out_dir/summary.json``).
 
@@ -180,6 +181,9 @@ def hil_run(*, scenario=DEFAULT_SCENARIO, bus="virtual", rig="paper-rig", durati
     bus error, Ctrl-C, exception) ends with the stop report in the summary, ``results.parquet`` of
     every cycle the controller ran, and the plots. ``realtime`` runs the loop under ``hil.rt.loop_context``
     (SCHED_FIFO at ``rt_priority``, locked memory, no garbage collection); ``cpu`` pins it to that CPU.
+    ``virtual_clock`` (in-process emulated drive only) runs the loop on ``hil.clock.FreeRunningClock``:
+    the cycles back to back, as fast as the host computes the master and the drive, with the plant,
+    samples, frames and files of a run on the rig's period; the timing it records is not the rig's.
     """
     rig_profile = load_rig(rig)            # missing profile -> DatabaseError before touching the bus
     scenario = load_scenario(scenario) if isinstance(scenario, (str, Path)) else scenario
@@ -191,6 +195,15 @@ def hil_run(*, scenario=DEFAULT_SCENARIO, bus="virtual", rig="paper-rig", durati
     duration_s, watchdog_cycles = check_run_options(rig_profile, duration_s=duration_s,
                                                     watchdog_cycles=watchdog_cycles, out=out, force=force)
     rt.check_options(rt_priority, cpu)
+    if virtual_clock and not emulate:
+        raise HilError("the virtual clock is for the in-process emulated drive only (--bus virtual): a drive on"
+                       " another bus runs on its own time")
+    if virtual_clock and realtime:
+        raise HilError("--virtual-clock and --realtime exclude each other: the virtual clock has no deadline to"
+                       " keep")
+    if virtual_clock and drive_class(rig_profile.protocol).clocks_loop:
+        raise HilError(f"rig {rig_profile.name}: its {rig_profile.protocol} drive starts each cycle with its own"
+                       " sample, so it cannot run on the virtual clock")
     if rocks and not emulate:
         raise HilError("--rocks sets the emulated drive's rock contact; the drive on this bus is external"
                        " (its rocks are whatever the rig drills)")
@@ -246,7 +259,8 @@ def hil_run(*, scenario=DEFAULT_SCENARIO, bus="virtual", rig="paper-rig", durati
                     monitor.meta = run_meta(scenario, source="hil", rig=rig_profile, schedule=schedule,
                                             vectors=ctrl.stack.vectors if ctrl.stack is not None else None)
                 result = run_loop(drive, ctrl, safety, period_s=rig_profile.period_s, duration_s=duration_s,
-                                  log_path=log_path, monitor=monitor)
+                                  log_path=log_path, monitor=monitor,
+                                  clock=FreeRunningClock() if virtual_clock else None)
                 with signals.shielded():   # the record is written whole, whatever arrives meanwhile
                     cleanup.close()        # drive and emulator off the bus, normal mode, before the post-processing
                     record = _run_record(result, ctrl, scenario, db, rig_profile, emulated, schedule, log_path,
@@ -257,6 +271,7 @@ def hil_run(*, scenario=DEFAULT_SCENARIO, bus="virtual", rig="paper-rig", durati
                                                 "torque_commands_clamped": safety.limiter.clamped,
                                                 "log": str(out / "cycles.csv"),
                                                 "delay_predictor": ctrl.delay_predictor, "realtime": rt_report,
+                                                "clock": "free-running virtual" if virtual_clock else "wall",
                                                 "signals_received": signals.received()})
                     record.write(tmp, db=db, make_plots=make_plots)
                 signals.check()            # a signal during the record: the run folder says interrupted

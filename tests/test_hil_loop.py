@@ -203,20 +203,22 @@ def test_a_monitor_that_reports_its_work_done_ends_the_run_normally_before_the_d
     assert controlwords[-1] == 0x0000                             # and the drive was still disabled
 
 
-@pytest.mark.slow
-@pytest.mark.realtime
 def test_paper_hil_run_tracks_the_setpoint_and_identifies_every_rock(tmp_path):
-    """The time-scaled paper scenario (16 s) on the emulated drive, on quantised measured signals only."""
+    """The time-scaled paper scenario (16 s) on the emulated drive, on quantised measured signals only.
+
+    On the free-running virtual clock (the checks are of control and identification, not of timing): the
+    same frames, plant and files as on the rig's period, with every cycle run. The wall-clock loop over
+    CAN is ``test_hil_crossprocess``'s and ``test_examples``' HIL run."""
     scenario = load_scenario("paper-hil")
-    summary = hil_run(scenario=scenario, out_dir=tmp_path / "run", plant="fmu",
+    summary = hil_run(scenario=scenario, out_dir=tmp_path / "run", plant="fmu", virtual_clock=True,
                       bus={"interface": "virtual", "channel": f"t-{uuid.uuid4().hex}"})
     assert summary["setup"]["stop"] is None and summary["setup"]["delay_predictor"]
+    assert summary["setup"]["clock"] == "free-running virtual"
     tm = summary["timing"]
-    assert tm["cycles"] + tm["skipped_cycles"] == 1600
-    # a guard against a loop that loses its feedback systematically (a wrong COB-ID misses every cycle), not
-    # a timing bound: on a loaded host the in-process drive's answers miss their deadline now and then, and
-    # the KPIs below are what must hold despite them
-    assert tm["missed_feedback"] <= 0.25 * tm["cycles"]
+    assert tm["cycles"] == 1600 and tm["skipped_cycles"] == 0      # a virtual deadline is never missed
+    # a guard against a loop that loses its feedback systematically (a wrong COB-ID misses every cycle): a
+    # sample is awaited up to the drive's own timeout, which a host stall can still exceed now and then
+    assert tm["missed_feedback"] <= 0.05 * tm["cycles"]
     assert tm["feedback_latency_s"]["p50"] < RIG.period_s           # median only: these hosts are noisy
     k = summary["kpis"]
     assert k["median_abs_speed_error_rad_s"] < 0.05                  # 30 rad/s setpoint, from 2 s on
@@ -238,3 +240,28 @@ def test_paper_hil_run_tracks_the_setpoint_and_identifies_every_rock(tmp_path):
     assert set(summary["files"]) >= {"cycles.csv", "results.parquet", "summary.json", "fig7_speed_response.png",
                                      "fig9_feedback_vector.png"}
     assert all((tmp_path / "run" / f).is_file() for f in summary["files"])
+
+
+def test_drillbench_hil_on_the_virtual_clock_runs_every_cycle_and_repeats_itself(tmp_path):
+    # the command line's --virtual-clock: no deadline to miss, so every cycle of the programme runs, and the
+    # run is a function of its inputs alone: a second run gives the same command in every cycle
+    import json
+
+    from bench.cli import main as cli_main
+
+    frames, missed = [], []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        code = cli_main(["hil", "--virtual-clock", "--duration", "1.5", "--plant", "rigid", "--rocks", "0.5:granite",
+                         "--no-plots", "--out", str(out)])
+        assert code == 0
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["setup"]["clock"] == "free-running virtual"
+        assert summary["timing"]["cycles"] == 150 and summary["timing"]["skipped_cycles"] == 0
+        missed.append(summary["timing"]["missed_feedback"])
+        frames.append(pd.read_parquet(out / "results.parquet"))
+    assert len(frames[0]) == 150
+    # a sample is awaited up to the drive's own timeout (wall time): a host stall beyond it is the one
+    # thing that makes two runs differ, and then the comparison has nothing to say
+    if missed == [0, 0]:
+        pd.testing.assert_frame_equal(frames[0][["omega_1", "T_command"]], frames[1][["omega_1", "T_command"]])

@@ -69,6 +69,16 @@ def test_rocks_for_an_external_drive_are_refused(recorded_bus, tmp_path):
                                  duration_s=1.0, rocks="1:granite")
 
 
+@pytest.mark.parametrize("options, match", [
+    (dict(emulate=False), r"virtual clock is for the in-process emulated drive only"),
+    (dict(realtime=True), r"--virtual-clock and --realtime exclude each other"),
+    (dict(rig="paper-rig-odrive"), r"odrive-cansimple drive starts each cycle with its own sample"),
+])
+def test_a_virtual_clock_where_it_cannot_run_is_refused(recorded_bus, tmp_path, options, match):
+    cfg, recorder = recorded_bus
+    assert_refused_before_enable(tmp_path, recorder, match, bus=cfg, duration_s=1.0, virtual_clock=True, **options)
+
+
 def test_bus_open_failure_leaves_no_run_folder(tmp_path):
     with socket.socket() as s:          # a port nobody listens on
         s.bind(("127.0.0.1", 0))

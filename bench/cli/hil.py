@@ -48,6 +48,9 @@ def configure_hil(parser):
     parser.add_argument("--view", action="store_true",
                         help="serve a live view of the run on 127.0.0.1 (speeds, torques, rock, timing, stop button)")
     parser.add_argument("--view-port", type=int, default=0, help="port of --view (default 0: any free port)")
+    parser.add_argument("--virtual-clock", action="store_true",
+                        help="in-process emulated drive: run the cycles back to back on a free-running virtual"
+                             " clock (the same plant, samples and files; no timing measured)")
     _add_realtime_options(parser, "the loop")
 
 
@@ -71,6 +74,7 @@ def run_hil(args) -> int:
                           watchdog_cycles=args.watchdog_cycles, make_plots=not args.no_plots, force=args.force,
                           predictor=not args.no_predictor, monitor=monitor,
                           realtime=args.realtime, rt_priority=args.rt_priority, cpu=args.cpu,
+                          virtual_clock=args.virtual_clock,
                           on_log=lambda path: print(f"drillbench hil: logging every cycle to {path}",
                                                     file=sys.stderr, flush=True))
     print(json.dumps(summary, indent=2) if args.json else hil_table(summary))
