@@ -394,8 +394,9 @@ def test_resume_hint_repeats_every_option_of_the_interrupted_campaign(tmp_path, 
 @pytest.mark.realtime
 def test_ctrl_c_to_a_campaign_with_its_live_view_keeps_the_plateaus_and_prints_the_resume_command(tmp_path,
                                                                                                   database):
-    # the whole CLI path in its own process: `campaign --view` serves the run; SIGINT (Ctrl-C) in the
-    # loaded run ends it with a quick stop, the complete plateaus kept and the resume command printed
+    # the whole CLI path in its own process, on the wall clock: `campaign --view` serves the run; SIGINT
+    # (Ctrl-C) in the loaded run ends it with a quick stop, the complete plateaus kept and the resume
+    # command printed (the loaded run alone: the no-load run's Ctrl-C is the wound-up test's)
     import signal
     import subprocess
     import sys
@@ -410,7 +411,7 @@ def test_ctrl_c_to_a_campaign_with_its_live_view_keeps_the_plateaus_and_prints_t
     proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "campaign", "basalt", "--emulate-rock",
                              str(rock_file(tmp_path)), "--plant", "rigid", "--speeds", speeds, "--plateau-seconds",
                              str(HOLD_S), "--time-compression", str(COMPRESSION), "--out", str(out), "--database",
-                             str(database), "--view", "--view-port", "0"],
+                             str(database), "--view", "--view-port", "0", "--skip-no-load"],
                             cwd=root, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, preexec_fn=default_sigint)
     try:
@@ -454,8 +455,6 @@ def test_ctrl_c_to_a_campaign_with_its_live_view_keeps_the_plateaus_and_prints_t
         == loaded["plateaus_complete"]
 
 
-@pytest.mark.slow
-@pytest.mark.realtime
 def test_ctrl_c_while_the_loaded_run_is_brought_up_disables_the_drive_and_records_the_interruption(tmp_path,
                                                                                                    database):
     # outside the loop (enable, the sample engaged): the campaign still ends as "interrupted" with its
@@ -470,8 +469,9 @@ def test_ctrl_c_while_the_loaded_run_is_brought_up_disables_the_drive_and_record
             states.append(fb.state if fb is not None else None)
             raise KeyboardInterrupt
 
+    # the record and the bring-up's clean-up, not timing: on the free-running clock
     result = run_campaign("basalt", out_dir=out, speeds="2.5,1.2,0.7,0.45,0.3,0.15,0.08", hold_s=HOLD_S,
-                          emulate_rock=HIDDEN, plant="rigid", database=database, time_compression=COMPRESSION,
+                          emulate_rock=HIDDEN, plant="rigid", database=database, virtual_clock=True,
                           on_session=interrupt_loaded_bring_up)
     assert result.status == "interrupted" and result.interrupted_run == "loaded"
     assert result.runs["no-load"]["status"] == "complete" and (out / "basalt-noload.csv").is_file()
@@ -492,6 +492,8 @@ def test_ctrl_c_while_the_loaded_run_is_brought_up_disables_the_drive_and_record
     assert "no plateau of it was complete" in hint and "drillbench fit" not in hint and "--skip-no-load" in hint
 
 
+@pytest.mark.slow
+@pytest.mark.realtime
 def test_repeated_ctrl_c_mid_run_records_an_interruption_of_the_loaded_run_and_disables_the_drive(tmp_path,
                                                                                                   database):
     # three SIGINTs 5 ms apart in the loaded run's 5th plateau (4 complete): the first is the stop, the
@@ -500,9 +502,11 @@ def test_repeated_ctrl_c_mid_run_records_an_interruption_of_the_loaded_run_and_d
     # disable voltage
     out = tmp_path / "basalt"
     monitor = SignalsInLoadedRun(4)
+    # on the wall clock (the signals land while the loop sleeps to its deadlines, as on the rig); the loaded
+    # run alone
     result = run_campaign("basalt", monitor=monitor, out_dir=out, speeds="2.5,1.2,0.7,0.45,0.3,0.15,0.08",
                           hold_s=HOLD_S, emulate_rock=HIDDEN, plant="rigid", database=database,
-                          time_compression=COMPRESSION)
+                          time_compression=COMPRESSION, no_load=False)
     assert result.status == "interrupted" and result.interrupted_run == "loaded"
     stop = result.runs["loaded"]["stop"]
     assert stop["reason"] == "interrupted" and stop["detail"] == "Ctrl-C (SIGINT)", stop
@@ -536,7 +540,7 @@ def test_ctrl_c_during_the_fit_keeps_campaign_json_and_names_the_fit(tmp_path, d
     out = tmp_path / "basalt"
     result = run_campaign("basalt", no_load=False, out_dir=out, speeds="2.5,1.2,0.7,0.45,0.3,0.15,0.08",
                           hold_s=HOLD_S, emulate_rock=HIDDEN, plant="rigid", database=database,
-                          time_compression=COMPRESSION, add_to_database=True)
+                          virtual_clock=True, add_to_database=True)      # the fit's Ctrl-C: any clock
     assert result.status == "interrupted" and result.interrupted_run == "fit" and result.fit is None
     assert result.runs["loaded"]["status"] == "complete"
     summary = json.loads((out / "campaign.json").read_text())
@@ -575,7 +579,7 @@ def test_ctrl_c_while_the_no_load_run_is_wound_up_keeps_it_and_does_not_start_th
     monkeypatch.setattr(campaign_module.RunRecorder, "close", close_with_ctrl_c)
     out = tmp_path / "basalt"
     result = run_campaign("basalt", out_dir=out, speeds="2.5,1.2,0.7,0.45,0.3,0.15,0.08", hold_s=HOLD_S,
-                          emulate_rock=HIDDEN, plant="rigid", database=database, time_compression=COMPRESSION)
+                          emulate_rock=HIDDEN, plant="rigid", database=database, virtual_clock=True)
     assert result.status == "interrupted" and result.interrupted_run == "loaded"
     assert result.runs["no-load"]["status"] == "complete" and result.runs["no-load"]["plateaus_complete"] == 14
     assert result.stop["detail"] == "Ctrl-C (SIGINT) after the no-load run was complete"

@@ -366,20 +366,40 @@ def test_hil_run_on_the_odrive_rig_matches_the_cia402_behaviour(tmp_path):
     assert k["max_abs_T_ref"] <= RIG.max_torque_Nm + 1e-9
 
 
-def test_campaign_on_the_odrive_rig_recovers_the_hidden_rock(tmp_path):
-    from test_campaign import COMPRESSION, HIDDEN, HOLD_S, SPEEDS, rock_file
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_campaign_on_the_odrive_rig_at_time_compression_4_recovers_the_hidden_rock(tmp_path, monkeypatch):
+    # the command line with the reviewer's setting (FMU plant, the default; compression 4) and the test's
+    # short programme. It used to stop with WATCHDOG_TIMER_EXPIRED at the start of the loaded run: a full
+    # garbage collection just after the enable held the GIL longer than the compressed watchdog
+    # (docs/hil.md). The patched enable makes that collection happen there every time (it happened there by
+    # chance), as an automatic one would.
+    import gc
+    import json
+
+    from test_campaign import HIDDEN, HOLD_S, rock_file
 
     from bench.cli import main
-    from bench.ingest.fit import read_samples
+    from bench.ingest.fit import fit_run, read_samples
+    from hil.odrive import ODriveDrive
 
+    real_enable = ODriveDrive.enable
+
+    def enable_then_full_collection(self):
+        real_enable(self)
+        gc.collect()
+
+    monkeypatch.setattr(ODriveDrive, "enable", enable_then_full_collection)
+    speeds = "2.5,1.2,0.7,0.45,0.3,0.15,0.08"          # the hidden rock's Stribeck region and beyond
     out, database = tmp_path / "basalt", tmp_path / "rocks.toml"
     database.write_text((RIG.path.parents[1] / "rocks.toml").read_text())
     code = main(["campaign", "basalt", "--rig", "paper-rig-odrive", "--emulate-rock", str(rock_file(tmp_path)),
-                 "--plant", "rigid", "--speeds", SPEEDS, "--plateau-seconds", str(HOLD_S), "--time-compression",
-                 str(COMPRESSION), "--out", str(out), "--database", str(database), "--json"])
+                 "--speeds", speeds, "--plateau-seconds", str(HOLD_S), "--time-compression", "4",
+                 "--out", str(out), "--database", str(database), "--json"])
     assert code == 0
-    from bench.ingest.fit import fit_run
-
+    summary = json.loads((out / "campaign.json").read_text())
+    assert summary["status"] == "complete"
+    assert [summary["runs"][k]["plateaus_complete"] for k in ("no-load", "loaded")] == [14, 14]
     fit = fit_run(out / "basalt.csv").fit
     assert fit.T_S == pytest.approx(HIDDEN.T_S, rel=0.02)
     assert fit.T_C == pytest.approx(HIDDEN.T_C, rel=0.05)
@@ -399,38 +419,6 @@ def test_campaign_on_the_odrive_rig_recovers_the_hidden_rock(tmp_path):
     assert [struct.unpack("<BHxI", bytes(f.data))[2] for f in no_load
             if f.arbitration_id == (NODE << 5) | RX_SDO] == [0]
 
-
-
-@pytest.mark.slow
-@pytest.mark.realtime
-def test_campaign_with_the_fmu_plant_at_time_compression_4_completes(tmp_path):
-    # the reviewer's setting (FMU plant, the default; compression 4) with the test's short programme. It used
-    # to stop with WATCHDOG_TIMER_EXPIRED at the start of the loaded run: a full garbage collection just after
-    # the enable held the GIL longer than the compressed watchdog (docs/hil.md). The hook makes that
-    # collection happen there every time (it happened there by chance), as an automatic one would.
-    import gc
-    import json
-
-    from test_campaign import HIDDEN, HOLD_S, SPEEDS
-
-    from bench.ingest.fit import fit_run
-    from hil.campaign import run_campaign
-
-    def full_collection_after_the_enable(kind, drive, emulated):
-        if kind == "loaded":
-            gc.collect()
-
-    out, database = tmp_path / "basalt", tmp_path / "rocks.toml"
-    database.write_text((RIG.path.parents[1] / "rocks.toml").read_text())
-    result = run_campaign("basalt", rig="paper-rig-odrive", out_dir=out, speeds=SPEEDS, hold_s=HOLD_S,
-                          emulate_rock=HIDDEN, plant="fmu", database=database, time_compression=4.0,
-                          on_session=full_collection_after_the_enable)
-    assert result.status == "complete", result.stop
-    summary = json.loads((out / "campaign.json").read_text())
-    assert [summary["runs"][k]["plateaus_complete"] for k in ("no-load", "loaded")] == [18, 18]
-    fit = fit_run(out / "basalt.csv").fit
-    assert fit.T_S == pytest.approx(HIDDEN.T_S, rel=0.02)
-    assert fit.T_C == pytest.approx(HIDDEN.T_C, rel=0.05)
 
 @pytest.fixture
 def odrive_process(tmp_path):
