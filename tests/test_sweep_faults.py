@@ -306,6 +306,57 @@ def cluster_dir(tmp_path, monkeypatch):
                     pass
 
 
+def http_servers(client) -> list:
+    """(host, port) of the HTTP server of the client's scheduler and of each of its workers."""
+    def http_server(dask_scheduler=None, dask_worker=None):    # local: sent to the processes by value
+        server = (dask_scheduler or dask_worker).http_server
+        return server.address, server.port
+
+    return [client.run_on_scheduler(http_server), *client.run(http_server).values()]
+
+
+# the pages a Dask scheduler or worker serves by default, dashboard or not
+DASK_PAGES = ("/info/main/workers.html", "/json/identity.json", "/health", "/metrics", "/statics/dask-logo.svg",
+              "/proxy/8786/127.0.0.1/status")
+
+
+def assert_no_http_pages(servers):
+    """Every (host, port) listens on the loopback interface only and answers every default page with 404."""
+    import urllib.error
+    import urllib.request
+
+    assert servers
+    for host, port in servers:
+        assert host == "127.0.0.1", (host, port)
+        for page in DASK_PAGES:
+            with pytest.raises(urllib.error.HTTPError) as refused:
+                urllib.request.urlopen(f"http://127.0.0.1:{port}{page}", timeout=10)
+            refused.value.close()                  # the error holds the response open
+            assert refused.value.code == 404, (port, page, refused.value.code)
+
+
+def test_a_sweeps_local_cluster_serves_no_http_page_and_keeps_off_port_8787():
+    # a web page in the user's browser could read a Dask scheduler's info and JSON pages through DNS
+    # rebinding; the sweeps need only its TCP protocol. 8787 held by someone else: no warning, no conflict
+    import socket
+    import warnings
+
+    from bench.batch.engine import dask_client
+
+    with socket.socket() as other, warnings.catch_warnings():
+        warnings.simplefilter("error")             # "Port 8787 is already in use" would be one
+        try:
+            other.bind(("127.0.0.1", 8787))
+            other.listen()
+        except OSError:
+            pass                                   # already taken by something else: the same situation
+        with dask_client(workers=1) as (client, info):
+            assert info["local_cluster"]
+            http = http_servers(client)
+            assert http[0][1] != 8787
+            assert_no_http_pages(http)
+
+
 def test_cluster_start_status_stop_and_sweeps_on_it(spec_path, fresh, cluster_dir, tmp_path, capsys):
     assert main(["cluster", "status"]) == 1
     assert "no cluster" in capsys.readouterr().out
@@ -322,7 +373,9 @@ def test_cluster_start_status_stop_and_sweeps_on_it(spec_path, fresh, cluster_di
     from distributed import Client
     with Client(address, timeout=30, set_as_default=False) as client:
         workers = client.scheduler_info()["workers"]
+        http = http_servers(client)
     assert len(workers) == 2 and all(w.startswith("tcp://127.0.0.1:") for w in workers)
+    assert_no_http_pages(http)
 
     assert main(["cluster", "start"]) == 2   # one cluster per scheduler file
     assert "already running" in capsys.readouterr().err

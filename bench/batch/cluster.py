@@ -204,7 +204,9 @@ def start_cluster(workers: int | None = None, scheduler_file=None, timeout_s: fl
                                "`drillbench cluster stop` ends it")
         _remove(path, folder)
     log_path = folder / LOG_FILE
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    from .engine import NO_HTTP_ROUTES_ENV
+
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", **NO_HTTP_ROUTES_ENV}
     with open(log_path, "ab") as log:
         os.chmod(log_path, 0o600)
 
@@ -213,7 +215,7 @@ def start_cluster(workers: int | None = None, scheduler_file=None, timeout_s: fl
                                     start_new_session=True, close_fds=True)
 
         scheduler = detached([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", HOST, "--port", "0",
-                              "--no-dashboard", "--scheduler-file", str(path)])
+                              "--no-dashboard", "--dashboard-address", f"{HOST}:0", "--scheduler-file", str(path)])
         state = {"scheduler_file": str(path), "address": None, "workers": n, "log": str(log_path),
                  "pids": {"scheduler": scheduler.pid, "workers": None}, "started": time.time()}
         write_json(folder / STATE_FILE, state)
@@ -221,6 +223,7 @@ def start_cluster(workers: int | None = None, scheduler_file=None, timeout_s: fl
             address = _wait_for_file(path, scheduler, timeout_s, log_path)
             worker = detached([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file", str(path),
                                "--nworkers", str(n), "--nthreads", "1", "--host", HOST, "--no-dashboard",
+                               "--dashboard-address", f"{HOST}:0",
                                "--death-timeout", str(WORKER_DEATH_TIMEOUT_SECONDS),
                                "--preload", "bench.batch.worker_setup"])
             state.update(address=address, pids={"scheduler": scheduler.pid, "workers": worker.pid})

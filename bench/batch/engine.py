@@ -107,6 +107,15 @@ def probe_scheduler(address: str, timeout_s: float = CONNECT_TIMEOUT_SECONDS) ->
                           f"handshake; {hint}")
 
 
+#: Dask configuration of every cluster drillbench starts: its schedulers and workers serve no HTTP route.
+#: A Dask scheduler runs an HTTP server even without its dashboard (cluster, task and log pages, a proxy to
+#: the workers), which a web page in the user's browser could read through DNS rebinding; the sweeps talk
+#: to the scheduler over its TCP protocol only.
+NO_HTTP_ROUTES: dict[str, list[str]] = {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}
+#: the same as environment variables, for the scheduler and worker processes of ``drillbench cluster``
+NO_HTTP_ROUTES_ENV = {"DASK_DISTRIBUTED__SCHEDULER__HTTP__ROUTES": "[]", "DASK_DISTRIBUTED__WORKER__HTTP__ROUTES": "[]"}
+
+
 @contextlib.contextmanager
 def dask_client(workers: int | None = None, scheduler: str | None = None,
                 connect_timeout: float = CONNECT_TIMEOUT_SECONDS):
@@ -150,14 +159,17 @@ def dask_client(workers: int | None = None, scheduler: str | None = None,
             if n < 1:
                 raise EngineError(f"--workers must be at least 1 (got {n})")
             method = worker_start_method()
-            with dask.config.set({START_METHOD_KEY: method}):
+            with dask.config.set({START_METHOD_KEY: method, **NO_HTTP_ROUTES}):
                 if method == "fork":
                     # forked workers inherit what this process imported: import the simulation path
                     # here once instead of in every worker
                     from .worker_setup import import_simulation_path
                     import_simulation_path()
+                # the scheduler's (route-less) HTTP server on a free loopback port, not on 8787 of every
+                # interface: two sweeps at once do not compete for it
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.ERROR,
+                                       dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                                       silence_logs=logging.ERROR,
                                        preload=["bench.batch.worker_setup"])
             client = Client(cluster)
     except EngineError:
