@@ -291,7 +291,11 @@ class SignalsInLoadedRun:
         return None
 
     def finish(self, report):
-        pass
+        # the loop's end, still inside the campaign's signal handling: every signal is sent by now (one sent
+        # after the campaign returned would meet pytest's own handler, a KeyboardInterrupt that ends the
+        # test session, on a host that delays this thread long enough)
+        if self.thread is not None:
+            self.thread.join()
 
 
 class StopInLoadedRun:
