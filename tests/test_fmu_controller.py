@@ -231,4 +231,8 @@ def test_an_fmu_error_in_hil_ends_in_the_quick_stop(fmus, tmp_path):
     assert stop["drive_state_after_quick_stop"] == "QUICK STOP ACTIVE" and stop["quick_stop_s"] is not None
     assert stop["drive_state_after"] == "SWITCH ON DISABLED"
     frame = __import__("pandas").read_parquet(tmp_path / "run" / "results.parquet")
-    assert frame["time"].iloc[-1] == pytest.approx(1.5, abs=0.05)   # the record up to the fault
+    # the record up to the fault: the FMU's time advances one controller period per cycle it ran, so it
+    # reached its fail_time after 150 of them (the loop's time also counts the cycles a loaded host left
+    # without a sample, and may be later)
+    assert len(frame) == 150, (len(frame), summary["timing"])
+    assert frame["time"].iloc[-1] >= 1.49

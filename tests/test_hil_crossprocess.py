@@ -99,9 +99,11 @@ def test_run_over_the_loopback_hub_tracks_the_setpoint_and_identifies_the_rocks(
     assert k["median_abs_speed_error_rad_s"] < 0.05
     # the drive process is SYNC-clocked (its rocks change on its SYNC count), while the truth of an
     # external drive is the formation on the master's deadline grid: every deadline the master skipped
-    # under load froze the drive's clock one period, so a layer change reached the bit that much later
+    # under load froze the drive's clock one period, so a layer change reached the bit that much later;
+    # and every cycle without a sample is a step the observer did not take (it steps once per sample)
     assert k["layers_identified"] == 3
-    assert k["max_identification_delay"] < 0.5 + tm["skipped_cycles"] * PAPER_HIL.controller_period
+    assert k["max_identification_delay"] < 0.5 + (tm["skipped_cycles"] + tm["missed_feedback"]) \
+        * PAPER_HIL.controller_period, tm
 
 
 @pytest.mark.slow
