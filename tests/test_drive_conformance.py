@@ -545,6 +545,8 @@ def test_killed_master_process_the_drive_stops_the_motor_and_serves_the_next_mas
     from hil.run import hil_run
 
     hub, cfg, drive = hub_and_drive
+    hub.wait_joined(1)                                    # the drive
+    alone = hub.joined()
     out = tmp_path / "first"
     first = drillbench("hil", "--bus", str(cfg), "--duration", "30", "--out", str(out))
     deadline = time.monotonic() + 30
@@ -562,10 +564,15 @@ def test_killed_master_process_the_drive_stops_the_motor_and_serves_the_next_mas
     complete = [dict(zip(header, r.split(","))) for r in rows[1:-1]]
     last = [c for c in complete if c.get("omega_1")][-1]
     assert float(last["omega_1"]) > 5.0
-    before = hub.joined()
+    # the hub drops the killed master when it reads the end of its connection; until then it counts it
+    # (a count taken now, on a loaded host, included the dead client, and the next one never reached it)
+    deadline = time.monotonic() + 10
+    while hub.joined() > alone and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert hub.joined() == alone, "the hub kept the killed master's connection"
     master = RawMaster(open_bus(cfg))
     try:
-        hub.wait_joined(before + 1)                        # the hub's join delay passed
+        hub.wait_joined(alone + 1)                         # the hub's join delay passed
         deadline = time.monotonic() + 3.0                 # SYNC timeout 0.25 s + the ramp from about 30 rad/s
         while time.monotonic() < deadline and not (
                 state_of(master.upload(0x6041)) == "FAULT" and abs(master.upload(0x606C, signed=True)) < 50):

@@ -224,9 +224,9 @@ def test_paper_hil_run_tracks_the_setpoint_and_identifies_every_rock(tmp_path):
     assert k["median_abs_speed_error_rad_s"] < 0.05                  # 30 rad/s setpoint, from 2 s on
     assert k["layers_identified"] == k["layers"] == 3
     assert [c["to"] for c in k["layer_changes"]] == ["granite", "sandstone", "marble"]
-    # generous (offline it is 0.2 s with the steady-load gate), plus a period per skipped deadline: the
-    # SYNC-clocked plant stands still through one while the log's clock moves on (docs/hil.md)
-    assert k["max_identification_delay"] < 0.5 + tm["skipped_cycles"] * RIG.period_s
+    # generous (offline it is 0.2 s with the steady-load gate), plus a period per cycle without a sample:
+    # a step the observer did not take (on the virtual clock no deadline is skipped)
+    assert k["max_identification_delay"] < 0.5 + tm["missed_feedback"] * RIG.period_s
     frame = pd.read_parquet(tmp_path / "run" / "results.parquet")
     contact = frame["rock_true"].astype(str) != "none"
     agree = (frame["rock_identified"].astype(str) == frame["rock_true"].astype(str))[contact]
