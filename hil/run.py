@@ -11,6 +11,7 @@ With ``--bus loopback`` / ``--bus can0`` (or a TOML file) the drive is whatever 
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import math
 import time
@@ -235,6 +236,12 @@ def hil_run(*, scenario=DEFAULT_SCENARIO, bus="virtual", rig="paper-rig", durati
             cleanup.callback(emulated.close)
         drive = open_drive(open_bus(bus_cfg), rig_profile)
         cleanup.callback(drive.close)
+        if not realtime:
+            # as the real-time mode does on entry and the campaign before each enable: a full collection
+            # that the bring-up's allocations start just after the enable would hold the GIL, and stop
+            # the loop (and an in-process emulated drive), for tens of ms
+            rt.settle_heap()
+            cleanup.callback(gc.unfreeze)
         t = time.monotonic()
         try:
             drive.enable()
