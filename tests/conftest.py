@@ -9,6 +9,12 @@ import sys
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+# distributed's own log lines off (warnings and errors stay), as `drillbench sweep` has them while its
+# cluster starts: distributed forks the local workers from a helper thread, and a log line its event loop
+# thread writes to the (captured) stderr at that moment leaves the stream's lock held in the child, which
+# then hangs at its first write (bench.batch.engine.worker_start_method). Set before distributed is imported.
+os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")
+
 # A suite started in the background of a non-interactive shell (`nohup`, `cmd &`) gets SIGINT ignored, and
 # every process it starts inherits that: a test that plays a user's Ctrl-C on a `drillbench` process would
 # see it discarded. With Python's own handler here, the children start with SIGINT at its default (an

@@ -357,6 +357,23 @@ def test_a_sweeps_local_cluster_serves_no_http_page_and_keeps_off_port_8787():
             assert_no_http_pages(http)
 
 
+def test_a_worker_that_does_not_start_in_time_is_an_error_and_leaves_no_process(monkeypatch):
+    # a worker process that hangs while it starts (see bench.batch.engine.worker_start_method) ends the
+    # cluster start with one error after the timeout, instead of a sweep that waits for ever
+    import multiprocessing
+
+    from bench.batch import engine
+
+    monkeypatch.setattr(engine, "WORKER_START_TIMEOUT_SECONDS", 0.001)     # no worker starts that fast
+    with pytest.raises(engine.EngineError, match=r"a worker process did not start within 0\.001 s"):
+        with engine.dask_client(workers=1):
+            pass
+    deadline = time.monotonic() + 30
+    while multiprocessing.active_children() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not multiprocessing.active_children()
+
+
 def test_cluster_start_status_stop_and_sweeps_on_it(spec_path, fresh, cluster_dir, tmp_path, capsys):
     assert main(["cluster", "status"]) == 1
     assert "no cluster" in capsys.readouterr().out

@@ -39,6 +39,10 @@ WORKER_WAIT_SECONDS = 30.0
 
 
 START_METHOD_KEY = "distributed.worker.multiprocessing-method"
+#: seconds a LocalCluster worker process has to start (the nanny's ``death_timeout``) before the cluster
+#: start fails with an EngineError, instead of waiting for ever on a worker that hangs while it starts
+#: (a forked child can: see worker_start_method)
+WORKER_START_TIMEOUT_SECONDS = 60.0
 
 
 def worker_start_method() -> str:
@@ -52,6 +56,13 @@ def worker_start_method() -> str:
     process holds (``drillbench sweep``: nothing but imported modules; a notebook: perhaps FMU instances
     of its own) is never touched by a worker. Off Linux (macOS and Windows spawn by default) Dask's
     setting is kept.
+
+    A lock that another thread of this process holds at the fork stays held in the child: distributed
+    forks from a helper thread while its event loop thread runs, and a child whose first write meets a
+    stream's lock held that way hangs. The command line keeps distributed's logging silent while the
+    cluster starts, so its threads do not write then; a process whose threads write to a stream during a
+    cluster start (a notebook's, the test suite with distributed's logs on) can meet it, and the start
+    then fails after ``WORKER_START_TIMEOUT_SECONDS`` instead of hanging (docs/sweeps.md).
     """
     import dask
 
@@ -169,11 +180,16 @@ def dask_client(workers: int | None = None, scheduler: str | None = None,
                 # interface: two sweeps at once do not compete for it
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                        dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                                       silence_logs=logging.ERROR,
+                                       silence_logs=logging.ERROR, death_timeout=WORKER_START_TIMEOUT_SECONDS,
                                        preload=["bench.batch.worker_setup"])
             client = Client(cluster)
     except EngineError:
         raise
+    except TimeoutError:
+        raise EngineError(f"could not start a Dask cluster: a worker process did not start within "
+                          f"{WORKER_START_TIMEOUT_SECONDS:g} s (bench.batch.engine.worker_start_method says why "
+                          "a forked one can hang); run it again, or use another start method "
+                          "(DASK_DISTRIBUTED__WORKER__MULTIPROCESSING_METHOD=spawn)") from None
     except Exception as exc:  # noqa: BLE001 - report what distributed said
         raise EngineError(f"could not start a Dask cluster: {type(exc).__name__}: {exc}") from None
     try:
