@@ -196,13 +196,18 @@ def telemetry_table(results: dict, periods, delays) -> str:
     return "\n".join(lines) + "\n"
 
 
-def telemetry_map(args) -> int:
-    """The --telemetry map: downhole-state over telemetry sample period x delay on negative-slope."""
-    out_dir = args["out"]
-    targets = (out_dir / "telemetry_latency_map.md", out_dir / "telemetry_latency_map.png")
+def output_targets(args, stem: str) -> tuple:
+    """(STEM.md, STEM.png) in the output folder, refused before the runs if either exists without --force."""
+    targets = (args["out"] / f"{stem}.md", args["out"] / f"{stem}.png")
     for path in targets:
         if path.exists() and not args["force"]:
             raise SystemExit(f"{path} exists (use --force to replace it)")
+    return targets
+
+
+def telemetry_map(args) -> int:
+    """The --telemetry map: downhole-state over telemetry sample period x delay on negative-slope."""
+    targets = output_targets(args, "telemetry_latency_map")
     periods, delays = ((0.05, 8.0), (0.03, 10.0)) if args["quick"] else (TELEMETRY_PERIODS, TELEMETRY_DELAYS)
     results = telemetry_grid(periods, delays)
     text = ("Severity of omega_2 in the second half of the 1.0 / 1.3 rad/s windows of negative-slope (sandstone, "
@@ -242,11 +247,7 @@ def telemetry_map(args) -> int:
 
 def encoder_map(args) -> int:
     """The --encoder map: surface-state over counts per revolution x speed, the floor with the angle measured."""
-    out_dir = args["out"]
-    targets = (out_dir / "surface_encoder_map.md", out_dir / "surface_encoder_map.png")
-    for path in targets:
-        if path.exists() and not args["force"]:
-            raise SystemExit(f"{path} exists (use --force to replace it)")
+    targets = output_targets(args, "surface_encoder_map")
     speeds, counts = ((1.0, 1.3), (RIG_COUNTS, 65536.0)) if args["quick"] else (SPEEDS, COUNTS)
     plant, db = load_plant("lightly-damped"), load_database()
     sandstone = db.scaled("sandstone")
@@ -334,11 +335,7 @@ def main(argv=None) -> int:
         return encoder_map(args)
     if args["telemetry"]:
         return telemetry_map(args)
-    out_dir = args["out"]
-    targets = (out_dir / "surface_limit_map.md", out_dir / "surface_limit_map.png")
-    for path in targets:  # refuse before the runs, not after
-        if path.exists() and not args["force"]:
-            raise SystemExit(f"{path} exists (use --force to replace it)")
+    targets = output_targets(args, "surface_limit_map")
     speeds, noises = ((1.0, 1.3), (0.0, 0.01)) if args["quick"] else (SPEEDS, NOISES)
     plant, db = load_plant("lightly-damped"), load_database()
     sandstone = db.scaled("sandstone")
