@@ -50,6 +50,7 @@ from bench.util.tomlio import read_toml
 from bench.util.validate import check_number
 
 from . import rt
+from .clock import EMULATED_DRIVE_TIMEOUT_S, FreeRunningClock
 from .errors import HilError
 from .loop_controller import LoopController
 
@@ -525,8 +526,6 @@ def run_campaign(rock: str, *, bus="virtual", rig="paper-rig", out_dir=None, hol
         raise CampaignError("the virtual clock is for the in-process emulated drive only, without time compression")
     clock = None
     if virtual_clock:
-        from .clock import FreeRunningClock
-
         clock = FreeRunningClock()
     if programme.engage == "operator" and on_operator is None:
         raise CampaignError(f"rig profile {rig_profile.name} has engage = 'operator' but nobody to ask")
@@ -627,7 +626,7 @@ def _signal_detail(exc) -> str:
     return SIGNAL_DETAIL.get(str(exc), str(exc) or "Ctrl-C / SIGTERM")
 
 
-COMPRESSED_WATCHDOG_S = 0.25   # = the emulated drives' own connection timeouts: beyond it the drive stops anyway
+COMPRESSED_WATCHDOG_S = EMULATED_DRIVE_TIMEOUT_S   # beyond it the emulated drive stops anyway
 
 
 def watchdog_cycles_for(rig, compression: float) -> int:

@@ -20,14 +20,18 @@ wall time].
 
 from __future__ import annotations
 
+#: the emulated drives' own SYNC and master-connection timeouts [s, wall time] (the profiles' SYNC timeout
+#: 0x2000 and heartbeat consumer time, the ODrive watchdog): beyond it an emulated drive stops anyway
+EMULATED_DRIVE_TIMEOUT_S = 0.25
+
 
 class FreeRunningClock:
     """Virtual time [s] that only waits advance: ``sleep_until(d)`` jumps to ``d`` (never backwards)."""
 
     virtual = True
-    #: how long a cycle waits for its sample [s] (wall time): the emulated drives' own SYNC and connection
-    #: timeouts, beyond which the drive stops anyway; a sample lost for longer is a missed one
-    feedback_timeout_s = 0.25
+    #: how long a cycle waits for its sample [s] (wall time): up to the emulated drive's own timeout; a
+    #: sample lost for longer is a missed one
+    feedback_timeout_s = EMULATED_DRIVE_TIMEOUT_S
 
     def __init__(self, start_s: float = 0.0):
         self._t = float(start_s)
