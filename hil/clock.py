@@ -24,6 +24,54 @@ from __future__ import annotations
 #: 0x2000 and heartbeat consumer time, the ODrive watchdog): beyond it an emulated drive stops anyway
 EMULATED_DRIVE_TIMEOUT_S = 0.25
 
+#: a pass of an emulated drive's own periodic thread later than this beyond its period [s] is a stall of
+#: the emulator itself: above the scheduling jitter of a 10 ms thread on a loaded host, well below the
+#: margin of its master watches (EMULATED_DRIVE_TIMEOUT_S less one heartbeat period)
+EMULATOR_STALL_S = 0.025
+
+
+class EmulatorStalls:
+    """The stalls of an emulated drive's own periodic thread (its supervisor, or the ODrive's tick).
+
+    An emulated drive shares the host with its master, and in the suite, a campaign or a ``hil`` run on
+    the virtual bus it shares the process: a garbage collection holding the GIL, or the host not
+    scheduling the process, stops the emulator's supervisor and its receive thread as long as it stops
+    the master's heartbeat producer. When the supervisor resumes, the master's last heartbeat (SYNC,
+    command) is older than the consumer time, although the master sent what it could, or it is still
+    waiting in the receive queue. A drive's firmware does not stall with its master. So an emulator
+    judges the master only over the time it ran itself: it moves its watches' last-seen times on by each
+    of its own stalls. A master that stopped sending is still found, after the consumer time of the
+    emulator's running time; a stall of the host is not blamed on the master.
+
+    ``passed(now, period_s)`` at every pass of the thread returns the stall that this pass ends [s]: the
+    time since the previous pass beyond ``period_s``, when that is more than ``threshold_s``, else 0.
+    ``count``, ``longest_s`` and ``total_s`` sum them up for the run's record.
+    """
+
+    def __init__(self, threshold_s: float = EMULATOR_STALL_S):
+        self.threshold_s = threshold_s
+        self.count = 0
+        self.longest_s = 0.0
+        self.total_s = 0.0
+        self._last: float | None = None
+
+    def passed(self, now: float, period_s: float) -> float:
+        """Note a pass of the thread at ``now`` [s, time.monotonic()]; the stall it ends [s], or 0.0."""
+        last, self._last = self._last, now
+        if last is None:
+            return 0.0
+        stall = now - last - period_s
+        if stall <= self.threshold_s:
+            return 0.0
+        self.count += 1
+        self.longest_s = max(self.longest_s, stall)
+        self.total_s += stall
+        return stall
+
+    def as_dict(self) -> dict:
+        """The record of a run: ``{"count", "longest_s", "total_s"}``."""
+        return {"count": self.count, "longest_s": round(self.longest_s, 4), "total_s": round(self.total_s, 4)}
+
 
 class FreeRunningClock:
     """Virtual time [s] that only waits advance: ``sleep_until(d)`` jumps to ``d`` (never backwards)."""

@@ -47,6 +47,7 @@ from bench.model.rocks import NO_CONTACT, load_database
 
 from .bus import BusErrorListener
 from .cia402 import VELOCITY_ESTIMATES
+from .clock import EmulatorStalls
 from .emulator_plant import make_plant
 from .errors import BusError
 
@@ -210,6 +211,7 @@ class EmulatedDrive:
         self._consumer_id: int | None = None
         self._od_cache: dict = {}      # (index, subindex) -> value; kept current by the write callback
         self._reset_application()
+        self.stalls = EmulatorStalls()  # this emulator's own stalls, discounted from its master watches
         self._supervisor = threading.Thread(target=self._supervise, name="drive-supervisor", daemon=True)
 
     # -- object dictionary parameters ---------------------------------------------------------
@@ -650,9 +652,22 @@ class EmulatedDrive:
             deadline = max(deadline + period, time.monotonic())
             try:
                 with self._lock:
-                    self._supervise_once(time.monotonic())
+                    now = time.monotonic()
+                    self._discount_own_stall(self.stalls.passed(now, period), now)
+                    self._supervise_once(now)
             except (can.CanError, OSError) as exc:
                 self._on_bus_error(exc)
+
+    def _discount_own_stall(self, stall_s: float, now: float):
+        # the master's heartbeats and SYNCs of a stall of this process are late or still queued: the
+        # consumer and SYNC watches judge the master over the emulator's own running time (EmulatorStalls);
+        # never into the future (the receive thread may have stamped a heartbeat since)
+        if stall_s:
+            seen = self._master_heartbeat_at
+            if seen is not None:
+                self._master_heartbeat_at = min(seen + stall_s, now)
+            if self._last_sync_at is not None:
+                self._last_sync_at = min(self._last_sync_at + stall_s, now)
 
     def _supervise_once(self, now: float):
         period = self.rig.period_s

@@ -39,6 +39,7 @@ from bench.model.rig import RigProfile
 from bench.model.rocks import NO_CONTACT
 
 from .bus import BusErrorListener, close_bus
+from .clock import EmulatorStalls
 from .emulator_plant import make_plant
 from .odrive import (
     CLEAR_ERRORS,
@@ -137,6 +138,7 @@ class EmulatedODrive:
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._notifier: can.Notifier | None = None
+        self.stalls = EmulatorStalls()  # this emulator's own stalls, discounted from its watchdog
         self._thread = threading.Thread(target=self._run, name="odrive-tick", daemon=True)
 
     # -- life cycle ---------------------------------------------------------------------------
@@ -405,4 +407,10 @@ class EmulatedODrive:
             if self._stop.wait(max(0.0, deadline - time.monotonic())):
                 return
             with self._lock:
-                self._tick(time.monotonic(), wall_h)
+                now = time.monotonic()
+                stall_s = self.stalls.passed(now, wall_h)
+                if stall_s and self._last_command_at is not None:
+                    # the commands of a stall of this process are late or still queued: the watchdog
+                    # judges the master over the emulator's own running time (EmulatorStalls)
+                    self._last_command_at = min(self._last_command_at + stall_s, now)
+                self._tick(now, wall_h)

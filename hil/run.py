@@ -302,6 +302,7 @@ def _run_record(result, ctrl, scenario, db, rig_profile, emulated, schedule, log
     stop = result.stop
     status = "interrupted" if result.interrupted else "stopped" if stop else "ok"
     setup = dict(setup, emulator_plant=type(emulated.plant).__name__ if emulated else "external",
+                 emulator_stalls=emulated.stalls.as_dict() if emulated else "external drive",
                  rock_schedule=[[t_s, r.name] for t_s, r in schedule] if schedule else "external drive",
                  stop=stop, interrupted=result.interrupted)
     return RunRecord(

@@ -1,10 +1,12 @@
-"""Helpers the HIL, campaign and live-view tests share: a frame recorder on a python-can bus and the live
-view's address as a ``drillbench ... --view`` process prints it."""
+"""Helpers the HIL, campaign and live-view tests share: a frame recorder on a python-can bus, the live
+view's address as a ``drillbench ... --view`` process prints it, and a stall of the whole process."""
 
 from __future__ import annotations
 
 import contextlib
 import re
+import sys
+import time
 import uuid
 
 import can
@@ -48,3 +50,16 @@ def live_view_url(proc, command: str) -> str:
         found = re.search(r"live view at (http://127\.0\.0\.1:\d+/)", line)
         if found:
             return found.group(1)
+
+
+def hold_the_gil(seconds: float) -> None:
+    """Stop every other thread of this process for ``seconds``, as a full garbage collection does: a
+    pure-Python busy loop with the interpreter's switch interval longer than the loop."""
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(seconds + 1.0)
+    try:
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            pass
+    finally:
+        sys.setswitchinterval(previous)

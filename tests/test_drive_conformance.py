@@ -25,6 +25,7 @@ import can
 import canopen
 import pytest
 from canopen.profiles.p402 import BaseNode402, State402
+from hil_helpers import hold_the_gil
 
 from hil.bus import open_bus
 from hil.emulated_drive import EmulatedDrive, next_state
@@ -284,6 +285,33 @@ def test_fault_reset_after_heartbeat_loss_needs_the_heartbeat_back_and_a_rising_
     for controlword in (State402.CW_SHUTDOWN, State402.CW_SWITCH_ON, State402.CW_OPERATION_ENABLED):
         tpdo = master.cycle(controlword)
     assert state_of(tpdo[0]) == "OPERATION ENABLED"
+
+
+def test_a_stall_of_the_process_is_not_a_lost_master_and_a_silent_master_still_is(rig):
+    # the master and the emulated drive share this process: a stall of it stops the master's heartbeat,
+    # its SYNC and the drive's supervisor alike, and no real drive would have been stopped with them
+    master, drive, _ = rig
+    master.heartbeat()
+    master.bring_up()
+    consumer_s = (master.upload(0x1016, 1) & 0xFFFF) / 1000.0
+    sync_timeout_s = master.upload(0x2000) / 1000.0
+    assert consumer_s > 0 and sync_timeout_s > 0
+    stall_s = max(consumer_s, sync_timeout_s) + 0.15
+    since = master.mark()
+    hold_the_gil(stall_s)
+    tpdo = master.cycle(State402.CW_OPERATION_ENABLED, n=int(consumer_s / H) + 5)
+    assert drive.stalls.count >= 1 and drive.stalls.longest_s > stall_s - 0.05, drive.stalls.as_dict()
+    assert emcy_codes(master, since) == [] and state_of(tpdo[0]) == "OPERATION ENABLED"
+    # a master that does stop its heartbeat while the drive runs is found after the consumer time
+    since = master.mark()
+    stopped_at = time.monotonic()
+    master.heartbeat(False)
+    while time.monotonic() < stopped_at + 2.0 and 0x8130 not in emcy_codes(master, since):
+        master.cycle(State402.CW_OPERATION_ENABLED)
+    assert 0x8130 in emcy_codes(master, since)
+    found_at = next(t for t, cid, data in master.frames[since:] if cid == 0x80 + NODE
+                    and struct.unpack_from("<H", data)[0] == 0x8130)
+    assert consumer_s - 0.06 <= found_at - stopped_at <= consumer_s + drive.stalls.total_s + 0.5
 
 
 def test_basenode402_brings_the_drive_up_and_resets_it_from_a_fault(rig):

@@ -1,12 +1,13 @@
 """The HIL loop on a free-running virtual clock (hil.clock): cycles back to back, never a sleep, the same
-cycle sequence (SYNC, sample, command) as on the wall clock, against a SYNC-clocked drive."""
+cycle sequence (SYNC, sample, command) as on the wall clock, against a SYNC-clocked drive; and the
+emulated drives' record of their own stalls (hil.clock.EmulatorStalls)."""
 
 import csv
 
 import pytest
 
 from hil import realtime
-from hil.clock import FreeRunningClock
+from hil.clock import EmulatorStalls, FreeRunningClock
 from hil.drive import Feedback
 from hil.realtime import run_loop
 from hil.rig import load_rig
@@ -86,3 +87,15 @@ def test_the_loop_on_the_virtual_clock_never_sleeps_and_runs_the_same_cycles(tmp
         assert float(r["omega_1"]) == pytest.approx(omega, rel=1e-5, abs=1e-9)
         omega += H * float(r["T_command"]) / J
     assert abs(omega - omega_ref) < 0.1 * omega_ref          # and the loop did its work
+
+
+def test_emulator_stalls_count_only_the_lateness_beyond_the_period_and_the_jitter():
+    stalls = EmulatorStalls(threshold_s=0.025)
+    period = 0.01
+    passes = [0.0, 0.010, 0.031, 0.041, 0.441, 0.451, 0.4635]   # jitter 11 ms, a 390 ms stall, 2.5 ms late
+    ended = [stalls.passed(t, period) for t in passes]
+    assert ended == pytest.approx([0.0, 0.0, 0.0, 0.0, 0.39, 0.0, 0.0])
+    assert stalls.as_dict() == {"count": 1, "longest_s": pytest.approx(0.39), "total_s": pytest.approx(0.39)}
+    # a time-compressed tick (2.5 ms): the same gap is judged against that tick's period
+    compressed = EmulatorStalls(threshold_s=0.025)
+    assert [compressed.passed(t, 0.0025) for t in (1.0, 1.03)] == pytest.approx([0.0, 0.0275])

@@ -3,9 +3,11 @@
 import csv
 import uuid
 from dataclasses import replace
+from pathlib import Path
 
 import pandas as pd
 import pytest
+from hil_helpers import hold_the_gil
 
 from bench.errors import DatabaseError
 from bench.sim import master
@@ -18,6 +20,7 @@ from hil.rig import load_rig
 from hil.run import hil_run, make_controller
 from hil.safety import Safety, TorqueLimiter, Watchdog
 
+REPO = Path(__file__).resolve().parents[1]
 RIG = load_rig("paper-rig")
 RPDO1 = 0x200 + RIG.drive.node_id
 
@@ -265,3 +268,22 @@ def test_drillbench_hil_on_the_virtual_clock_runs_every_cycle_and_repeats_itself
     # thing that makes two runs differ, and then the comparison has nothing to say
     if missed == [0, 0]:
         pd.testing.assert_frame_equal(frames[0][["omega_1", "T_command"]], frames[1][["omega_1", "T_command"]])
+
+
+def test_a_stall_of_the_process_after_the_enable_does_not_stop_the_run_and_is_recorded(tmp_path):
+    # master and emulated drive share this process: a stall of it (as a full collection holding the GIL)
+    # takes the master's heartbeat and SYNC, and the drive's supervisor, with it. Longer than the drive's
+    # heartbeat consumer and SYNC timeout (250 ms, EDS defaults): the drive rides out its own stall (no
+    # EMCY 0x8130 / SYNC lost), and the run's record says how long the emulator stood. The drive's own
+    # heartbeat every 20 ms here keeps the master's watch of it (350 ms) clear of the stall.
+    text = (REPO / "data/rigs/paper-rig.toml").read_text()
+    assert "\nheartbeat_ms = 100 " in text
+    rig = tmp_path / "rig-20ms.toml"
+    rig.write_text(text.replace("\nheartbeat_ms = 100 ", "\nheartbeat_ms = 20 "))
+    stall_s = 0.28
+    summary = hil_run(rig=rig, duration_s=1.0, out_dir=tmp_path / "run", plant="rigid", virtual_clock=True,
+                      bus={"interface": "virtual", "channel": f"t-{uuid.uuid4().hex}"}, make_plots=False,
+                      on_ready=lambda drive, emulated: hold_the_gil(stall_s))
+    assert summary["status"] == "ok" and summary["setup"]["stop"] is None, summary["error"]
+    stalls = summary["setup"]["emulator_stalls"]
+    assert stalls["count"] >= 1 and stall_s - 0.05 < stalls["longest_s"] <= stalls["total_s"]

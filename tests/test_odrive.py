@@ -12,6 +12,7 @@ import time
 
 import can
 import pytest
+from hil_helpers import hold_the_gil
 
 from bench.model.rocks import NO_CONTACT
 from hil.bus import open_bus
@@ -238,6 +239,25 @@ def test_under_time_compression_the_watchdog_keeps_its_wall_clock_timeout(odrive
     assert drive.ticks - ticks0 > 1.5 * timeout / H           # the drive did run compressed meanwhile
     error, state = raw.heartbeat(timeout=0.5)
     assert state == IDLE and error & WATCHDOG_TIMER_EXPIRED
+
+def test_a_stall_of_the_process_does_not_expire_the_watchdog(odrive):
+    # master and emulated drive in one process: a stall of it (a garbage collection holding the GIL) stops
+    # the master's commands and the drive's tick alike; the drive judges the master over its own running
+    # time (the lost-master tests above: a master silent while the drive runs still idles the motor)
+    drive, raw = odrive
+    closed_loop(raw)
+    for _ in range(10):                      # the drive has taken the last command before the stall
+        raw.send(SET_TORQUE, struct.pack("<f", 0.05))
+        time.sleep(H)
+    stall_s = RIG.drive.watchdog_timeout_s + 0.15
+    hold_the_gil(stall_s)
+    for _ in range(10):                      # the drive's next tick comes first, then the commands again
+        time.sleep(H)
+        raw.send(SET_TORQUE, struct.pack("<f", 0.05))
+    assert drive.stalls.count >= 1 and drive.stalls.longest_s > stall_s - 0.05, drive.stalls.as_dict()
+    assert drive.axis_state == CLOSED_LOOP
+    assert raw.heartbeat(timeout=0.5) == (0, CLOSED_LOOP)
+
 
 def test_sample_lift_by_rx_sdo(odrive):
     drive, raw = odrive
