@@ -94,11 +94,14 @@ def test_ids_payloads_and_units_of_the_cyclic_messages(odrive):
     while time.monotonic() - t0 < 0.4:                      # constant torque, fed every period
         raw.send(SET_TORQUE, struct.pack("<f", torque))
         time.sleep(H)
-    pos_turn, vel_turn_s = struct.unpack("<ff", raw.last(GET_ENCODER))
-    iq_set, iq_meas = struct.unpack("<ff", raw.last(GET_IQ))
+    with drive._lock:                       # the drive ticks no more: its last frames are of this state
+        omega_1, phi_1 = drive.omega_1, drive.phi_1
+        time.sleep(0.05)                    # for the peer to receive them
+        pos_turn, vel_turn_s = struct.unpack("<ff", raw.last(GET_ENCODER, after=0.0))
+        iq_set, iq_meas = struct.unpack("<ff", raw.last(GET_IQ, after=0.0))
     # units: turns and turns/s on the wire, the plant's rad and rad/s behind them
-    assert vel_turn_s * 2 * math.pi == pytest.approx(drive.omega_1, rel=0.05)
-    assert pos_turn * 2 * math.pi == pytest.approx(drive.phi_1, rel=0.05)
+    assert vel_turn_s * 2 * math.pi == pytest.approx(omega_1, rel=1e-6)
+    assert pos_turn * 2 * math.pi == pytest.approx(phi_1, rel=1e-6)
     # the current is the torque over k_t: set point exactly, measured after the converter lag
     assert iq_set == pytest.approx(torque / K_T, rel=1e-6)
     assert iq_meas == pytest.approx(torque / K_T, rel=0.02)

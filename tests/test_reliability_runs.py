@@ -4,6 +4,7 @@ items 1, 3, 5, 6, 7 and the --out traceback cases), exercised through the CLI as
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -171,6 +172,18 @@ def _wait_in_loop(proc, timeout=90.0) -> list:
     return chunks, thread
 
 
+#: one state of tqdm's progress bar as the child writes it ("slow:  82%|####  | 328000/400000 [00:03<00:00,
+#: 92026.61tick/s]"), which another line of stderr may follow on the same line (no newline after a bar)
+PROGRESS_BAR = re.compile(r"[^\n]*?\d+%\|[^|\n]*\| *\d+/\d+ \[[^\]\n]*tick/s\]")
+
+
+def stderr_without_progress(chunks, reader) -> str:
+    """The child's whole stderr (once ``reader`` has read it to the end) without the progress bar's states."""
+    reader.join(timeout=60)
+    assert not reader.is_alive(), "the child's stderr did not end"
+    return PROGRESS_BAR.sub("", "".join(chunks).replace("\r", "\n"))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig, name", [(signal.SIGINT, "SIGINT"), (signal.SIGTERM, "SIGTERM")])
 def test_an_interrupted_run_says_so_and_keeps_its_results(tmp_path, sig, name):
@@ -180,10 +193,10 @@ def test_an_interrupted_run_says_so_and_keeps_its_results(tmp_path, sig, name):
     chunks, reader = _wait_in_loop(proc)
     proc.send_signal(sig)
     proc.wait(timeout=60)
-    reader.join(timeout=10)
+    err = stderr_without_progress(chunks, reader)
     # 130, or -2 when the interpreter re-raises SIGINT on its way out (both: ended by the signal)
-    assert proc.returncode in (130, -sig), chunks
-    err = "\n".join(line for line in "".join(chunks).replace("\r", "\n").splitlines() if "tick" not in line)
+    assert proc.returncode in (130, -sig), repr("".join(chunks))
+    assert err.strip(), repr("".join(chunks))
     assert_one_line_error(err, "interrupted", name, code=None)
     st = status(out)
     assert st["status"] == "interrupted" and name in st["cause"]
@@ -210,9 +223,9 @@ def test_three_sigints_20_ms_apart_still_write_the_partial_record(tmp_path):
         proc.send_signal(signal.SIGINT)
         time.sleep(0.02)
     proc.wait(timeout=120)
-    reader.join(timeout=10)
-    assert proc.returncode == 130, chunks
-    err = "\n".join(line for line in "".join(chunks).replace("\r", "\n").splitlines() if "tick" not in line)
+    err = stderr_without_progress(chunks, reader)
+    assert proc.returncode == 130, repr("".join(chunks))
+    assert err.strip(), repr("".join(chunks))
     line = assert_one_line_error(err, "interrupted", "SIGINT", code=None)
     noted = int(line.split("(")[1].split()[0]) if "noted, not obeyed" in line else 0
     assert 0 <= noted <= 2
