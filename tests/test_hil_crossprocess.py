@@ -87,14 +87,21 @@ def loopback(tmp_path):
 @pytest.mark.slow
 @pytest.mark.realtime
 def test_run_over_the_loopback_hub_tracks_the_setpoint_and_identifies_the_rocks(loopback, tmp_path):
-    summary = hil_run(scenario=SHORT, bus=loopback, out_dir=tmp_path / "run", make_plots=False)
+    samples = []          # every TPDO1 (the drive's sample) the master receives from the enable on
+
+    def count_samples(drive, emulated):
+        drive.network.subscribe(0x180 + drive.rig.drive.node_id, lambda can_id, data, t: samples.append(t))
+
+    summary = hil_run(scenario=SHORT, bus=loopback, out_dir=tmp_path / "run", make_plots=False,
+                      on_ready=count_samples)
     assert not summary["setup"]["emulated_drive"] and summary["setup"]["stop"] is None
     tm = summary["timing"]
     assert tm["cycles"] + tm["skipped_cycles"] == 450
-    # a guard against a loop that loses its feedback systematically (a wrong COB-ID misses every cycle), not
-    # a timing bound: three processes and the hub share a loaded host, whose stalls cost samples now and
-    # then; the KPIs below are what must hold despite them
-    assert tm["missed_feedback"] <= 0.25 * tm["cycles"], tm
+    # the guard against a loop that loses its feedback (a wrong COB-ID, a dropped PDO): every SYNC of the
+    # loop got its sample on the bus. How many came later than the loop waits for them (0.6 periods) and
+    # count as missed is the host's: three processes and the hub share it, and under the suite's load a
+    # run here missed 121 of 450 in a burst of 2 s while other tests ran. The KPIs below must hold anyway.
+    assert len(samples) >= 0.99 * tm["cycles"], (len(samples), tm)
     k = summary["kpis"]
     assert k["median_abs_speed_error_rad_s"] < 0.05
     # the drive process is SYNC-clocked (its rocks change on its SYNC count), while the truth of an
