@@ -81,7 +81,11 @@ def test_hil_emulated_identifies_the_rock_over_can_and_writes_the_run_folder(tmp
     # SYNC-paced: one control cycle per period of the run (a loaded host may skip a few, never add)
     assert 0.9 * duration_s / period_s <= summary["timing"]["cycles"] <= duration_s / period_s + 1
     (change,) = summary["kpis"]["layer_changes"]
-    assert (change["from"], change["to"], change["time"]) == ("none", "granite", 2.5)
+    assert (change["from"], change["to"]) == ("none", "granite")
+    # the drive is SYNC-clocked: the bit meets the rock at its 250th SYNC of the run, which is run time 2.5 s
+    # plus a period for every deadline the loop skipped before it (no SYNC was sent for those)
+    skipped = summary["timing"]["skipped_cycles"]
+    assert 2.5 - 1e-9 <= change["time"] <= 2.5 + skipped * period_s + 1e-9, (change, skipped)
     assert summary["kpis"]["layers_identified"] == 1
     assert 0 < change["identification_delay"] < 1.0
     assert {"cycles.csv", "results.parquet", "summary.json"} <= set(summary["files"])
