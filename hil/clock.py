@@ -45,7 +45,8 @@ class EmulatorStalls:
 
     ``passed(now, period_s)`` at every pass of the thread returns the stall that this pass ends [s]: the
     time since the previous pass beyond ``period_s``, when that is more than ``threshold_s``, else 0.
-    ``count``, ``longest_s`` and ``total_s`` sum them up for the run's record.
+    ``moved_on`` moves a last-seen time on by such a stall. ``count``, ``longest_s`` and ``total_s`` sum
+    them up for the run's record.
     """
 
     def __init__(self, threshold_s: float = EMULATOR_STALL_S):
@@ -67,6 +68,13 @@ class EmulatorStalls:
         self.longest_s = max(self.longest_s, stall)
         self.total_s += stall
         return stall
+
+    @staticmethod
+    def moved_on(seen: float | None, stall_s: float, now: float) -> float | None:
+        """A watch's last-seen time ``seen`` [s] moved on by the stall ``stall_s`` [s] that a pass ended,
+        never past ``now`` (the receive thread may have stamped a newer one since); None (nothing seen yet)
+        stays None."""
+        return None if seen is None else min(seen + stall_s, now)
 
     def as_dict(self) -> dict:
         """The record of a run: ``{"count", "longest_s", "total_s"}``."""

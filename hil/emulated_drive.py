@@ -653,21 +653,15 @@ class EmulatedDrive:
             try:
                 with self._lock:
                     now = time.monotonic()
-                    self._discount_own_stall(self.stalls.passed(now, period), now)
+                    if stall_s := self.stalls.passed(now, period):
+                        # the master's heartbeats and SYNCs of a stall of this process are late or still
+                        # queued: the consumer and SYNC watches judge the master over the emulator's own
+                        # running time (EmulatorStalls)
+                        self._master_heartbeat_at = self.stalls.moved_on(self._master_heartbeat_at, stall_s, now)
+                        self._last_sync_at = self.stalls.moved_on(self._last_sync_at, stall_s, now)
                     self._supervise_once(now)
             except (can.CanError, OSError) as exc:
                 self._on_bus_error(exc)
-
-    def _discount_own_stall(self, stall_s: float, now: float):
-        # the master's heartbeats and SYNCs of a stall of this process are late or still queued: the
-        # consumer and SYNC watches judge the master over the emulator's own running time (EmulatorStalls);
-        # never into the future (the receive thread may have stamped a heartbeat since)
-        if stall_s:
-            seen = self._master_heartbeat_at
-            if seen is not None:
-                self._master_heartbeat_at = min(seen + stall_s, now)
-            if self._last_sync_at is not None:
-                self._last_sync_at = min(self._last_sync_at + stall_s, now)
 
     def _supervise_once(self, now: float):
         period = self.rig.period_s

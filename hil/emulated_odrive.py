@@ -408,9 +408,8 @@ class EmulatedODrive:
                 return
             with self._lock:
                 now = time.monotonic()
-                stall_s = self.stalls.passed(now, wall_h)
-                if stall_s and self._last_command_at is not None:
+                if stall_s := self.stalls.passed(now, wall_h):
                     # the commands of a stall of this process are late or still queued: the watchdog
                     # judges the master over the emulator's own running time (EmulatorStalls)
-                    self._last_command_at = min(self._last_command_at + stall_s, now)
+                    self._last_command_at = self.stalls.moved_on(self._last_command_at, stall_s, now)
                 self._tick(now, wall_h)

@@ -99,3 +99,7 @@ def test_emulator_stalls_count_only_the_lateness_beyond_the_period_and_the_jitte
     # a time-compressed tick (2.5 ms): the same gap is judged against that tick's period
     compressed = EmulatorStalls(threshold_s=0.025)
     assert [compressed.passed(t, 0.0025) for t in (1.0, 1.03)] == pytest.approx([0.0, 0.0275])
+    # a last-seen time moves on by the stall, never past the present; nothing seen stays nothing
+    assert EmulatorStalls.moved_on(10.0, 0.39, 10.5) == pytest.approx(10.39)
+    assert EmulatorStalls.moved_on(10.4, 0.39, 10.5) == 10.5
+    assert EmulatorStalls.moved_on(None, 0.39, 10.5) is None

@@ -243,6 +243,7 @@ def test_under_time_compression_the_watchdog_keeps_its_wall_clock_timeout(odrive
     error, state = raw.heartbeat(timeout=0.5)
     assert state == IDLE and error & WATCHDOG_TIMER_EXPIRED
 
+
 def test_a_stall_of_the_process_does_not_expire_the_watchdog(odrive):
     # master and emulated drive in one process: a stall of it (a garbage collection holding the GIL) stops
     # the master's commands and the drive's tick alike; the drive judges the master over its own running
